@@ -1,0 +1,62 @@
+"""Sizes of everything the course runs, and the one switch that shrinks them.
+
+``MESHAE_FAST=1`` (set by ``make test`` and CI) selects small meshes, few frames
+and few training steps so that every notebook executes in seconds; without it a
+reader gets sizes near the paper's datasets (2-5k vertices, 50-150 frames,
+2000 training steps). This module is the only place that reads the switch:
+notebooks and generators ask :func:`dataset_size` and :func:`train_steps`
+instead of hard-coding a CI shortcut.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: Per-dataset ``n_verts`` (an approximate target: generators round to their own
+#: grids) and ``n_frames``, as readers get them.
+FULL_SIZES = {
+    "twisting_bar": {"n_verts": 2400, "n_frames": 60},
+    "articulated": {"n_verts": 3000, "n_frames": 100},
+    "flag": {"n_verts": 2500, "n_frames": 100},
+    "bumps": {"n_verts": 2500, "n_frames": 60},
+}
+
+#: The same in fast mode: at most 1k vertices, so a whole notebook runs in seconds.
+FAST_SIZES = {
+    "twisting_bar": {"n_verts": 500, "n_frames": 24},
+    "articulated": {"n_verts": 800, "n_frames": 30},
+    "flag": {"n_verts": 500, "n_frames": 30},
+    "bumps": {"n_verts": 600, "n_frames": 20},
+}
+
+#: Training steps of the autoencoder (the authors ran 2000, full batch).
+FULL_TRAIN_STEPS = 2000
+FAST_TRAIN_STEPS = 150
+
+
+def fast_mode() -> bool:
+    """True when the environment variable ``MESHAE_FAST`` is set to ``1`` (or ``true``/``yes``).
+
+    Read at call time, not import time, so a test can switch it with ``monkeypatch.setenv``.
+    """
+    return os.environ.get("MESHAE_FAST", "").strip().lower() in {"1", "true", "yes", "on"}
+
+
+def dataset_size(name: str) -> dict:
+    """``{"n_verts": ..., "n_frames": ...}`` for dataset ``name`` in the current mode."""
+    table = FAST_SIZES if fast_mode() else FULL_SIZES
+    try:
+        return dict(table[name])
+    except KeyError:
+        raise KeyError(f"unknown dataset {name!r}; known: {sorted(table)}") from None
+
+
+def train_steps() -> int:
+    """Number of full-batch Adam steps for the autoencoder in the current mode."""
+    return FAST_TRAIN_STEPS if fast_mode() else FULL_TRAIN_STEPS
+
+
+def describe() -> str:
+    """One line a notebook prints so the reader knows which sizes ran."""
+    mode = "fast (MESHAE_FAST=1)" if fast_mode() else "full"
+    return f"meshae sizes: {mode}; training steps {train_steps()}"

@@ -1,0 +1,122 @@
+"""``MeshSequence``: N frames of one triangle mesh, sharing one connectivity.
+
+This is the container every part of meshae passes around: the generators of
+``data_gen`` return it, ``meshae.io`` reads and writes it, and the feature
+extraction, the autoencoder and the baselines take it. It lives in the library
+(``data_gen`` only re-exports it) so that the library never depends on the data
+generators.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import MeshError
+
+
+@dataclass(frozen=True, eq=False)
+class MeshSequence:
+    """Frames of one mesh with fixed connectivity.
+
+    Attributes
+    ----------
+    name : str
+        A short label (a dataset name or the folder the files came from).
+    faces : (F, 3) int64
+        Triangle vertex indices, shared by every frame.
+    rest : (V, 3) float64
+        The reference (rest) shape, p_1 in the paper's Eq. in Section 3.
+    frames : (N, V, 3) float64
+        The deformed shapes p_m, m = 1..N.
+    parts : dict[str, (V,) bool]
+        Ground-truth supports of the independently moving local parts; empty
+        where the data has none (a user's own meshes).
+
+    Arrays are converted to the dtypes above and made read-only, so a sequence
+    can be shared between notebooks cells without one cell changing another's data.
+    Shapes, finiteness and index ranges are checked here, once, with a
+    :class:`~meshae.MeshError` that says what is wrong.
+    """
+
+    name: str
+    faces: np.ndarray
+    rest: np.ndarray
+    frames: np.ndarray
+    parts: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        faces = _frozen(np.asarray(self.faces), np.int64)
+        rest = _frozen(np.asarray(self.rest), np.float64)
+        frames = _frozen(np.asarray(self.frames), np.float64)
+        where = f"MeshSequence {self.name!r}"
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise MeshError(f"{where}: faces must have shape (F, 3), got {faces.shape}")
+        if rest.ndim != 2 or rest.shape[1] != 3:
+            raise MeshError(f"{where}: rest must have shape (V, 3), got {rest.shape}")
+        n_verts = rest.shape[0]
+        if frames.ndim != 3 or frames.shape[1:] != (n_verts, 3):
+            raise MeshError(
+                f"{where}: frames must have shape (N, {n_verts}, 3) to match rest, got {frames.shape}"
+            )
+        if faces.size and (faces.min() < 0 or faces.max() >= n_verts):
+            raise MeshError(
+                f"{where}: face indices must lie in [0, {n_verts}), got [{faces.min()}, {faces.max()}]"
+            )
+        if not np.isfinite(rest).all():
+            raise MeshError(f"{where}: rest has non-finite coordinates at vertices "
+                            f"{_first_bad(rest)}")
+        if not np.isfinite(frames).all():
+            raise MeshError(f"{where}: frames have non-finite coordinates at (frame, vertex) "
+                            f"{_first_bad(frames)}")
+        parts = {}
+        for key, mask in dict(self.parts).items():
+            mask = _frozen(np.asarray(mask), bool)
+            if mask.shape != (n_verts,):
+                raise MeshError(f"{where}: part {key!r} must be a ({n_verts},) mask, got {mask.shape}")
+            parts[str(key)] = mask
+        object.__setattr__(self, "faces", faces)
+        object.__setattr__(self, "rest", rest)
+        object.__setattr__(self, "frames", frames)
+        object.__setattr__(self, "parts", parts)
+
+    @property
+    def n_frames(self) -> int:
+        return self.frames.shape[0]
+
+    @property
+    def n_verts(self) -> int:
+        return self.rest.shape[0]
+
+    @property
+    def n_faces(self) -> int:
+        return self.faces.shape[0]
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __repr__(self) -> str:
+        return (f"MeshSequence(name={self.name!r}, frames={self.n_frames}, verts={self.n_verts}, "
+                f"faces={self.n_faces}, parts={sorted(self.parts)})")
+
+    def subset(self, index) -> "MeshSequence":
+        """A sequence with only the frames ``index`` selects (slice, int array or bool mask)."""
+        frames = self.frames[index]
+        if frames.ndim == 2:
+            frames = frames[None]
+        return MeshSequence(self.name, self.faces, self.rest, frames, self.parts)
+
+
+def _frozen(array: np.ndarray, dtype) -> np.ndarray:
+    out = np.array(array, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+def _first_bad(points: np.ndarray) -> str:
+    """The first few indices (vertex, or (frame, vertex)) with a non-finite coordinate."""
+    bad = np.argwhere(~np.isfinite(points).all(axis=-1))
+    shown = ", ".join(str(int(b[0])) if len(b) == 1 else str(tuple(int(i) for i in b)) for b in bad[:5])
+    more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+    return shown + more
