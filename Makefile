@@ -1,0 +1,55 @@
+# meshae: two commands on a fresh machine with Python >= 3.11.
+#   make run    execute every notebook in order (full sizes), executed copies + HTML in build/
+#   make test   ruff, the unit tests and every notebook (pytest --nbmake) in fast mode
+# Both create .venv and install the project into it the first time.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.meshae-installed
+KERNEL := meshae
+BUILD  := build
+NOTEBOOKS := $(sort $(wildcard notebooks/[0-9][0-9]_*.ipynb))
+
+.PHONY: install run test lint unit notebooks clean
+
+$(PY):
+	@$(PYTHON) -c 'import sys; sys.exit(None if sys.version_info >= (3, 11) else "meshae needs Python >= 3.11, found " + sys.version.split()[0])'
+	$(PYTHON) -m venv $(VENV)
+
+# Reinstall when the dependency list changes. The kernel is registered inside the venv
+# (--sys-prefix) under its own name, so notebooks never run on some other Python's kernel.
+$(STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m ipykernel install --sys-prefix --name $(KERNEL) --display-name "Python (meshae)"
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+lint: install
+	$(PY) -m ruff check .
+
+# One pytest run for unit tests and notebooks, so CI reads one closing line.
+test: lint
+	MESHAE_FAST=1 $(PY) -m pytest tests notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider
+
+unit: install
+	MESHAE_FAST=1 $(PY) -m pytest tests
+
+notebooks: install
+	MESHAE_FAST=1 $(PY) -m pytest notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600
+
+run: install
+	@mkdir -p $(BUILD)
+	@set -e; for nb in $(NOTEBOOKS); do \
+	  echo "executing $$nb"; \
+	  $(PY) -m jupyter nbconvert --to notebook --execute --log-level=WARN \
+	    --ExecutePreprocessor.kernel_name=$(KERNEL) --ExecutePreprocessor.timeout=1800 \
+	    --output-dir $(BUILD) "$$nb"; \
+	  $(PY) -m jupyter nbconvert --to html --log-level=WARN --output-dir $(BUILD) "$(BUILD)/$$(basename $$nb)"; \
+	done
+	@echo "executed notebooks and HTML copies are in $(abspath $(BUILD))/"
+
+clean:
+	rm -rf $(BUILD) .pytest_cache .ruff_cache

@@ -1,0 +1,145 @@
+"""MeshSequence, MeshError, the fast-mode switch and mesh connectivity."""
+
+import meshae
+import numpy as np
+import pytest
+import trimesh
+from meshae import config, mesh
+from meshae.selfcheck import assert_matches_library
+
+
+def _tetra():
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    return verts, faces
+
+
+# --- MeshSequence -------------------------------------------------------------------------------
+
+def test_sequence_converts_and_freezes():
+    v, f = _tetra()
+    seq = meshae.MeshSequence("t", f.astype(np.int32), v.astype(np.float32), np.stack([v, 2 * v]),
+                              {"tip": [0, 0, 0, 1]})
+    assert seq.faces.dtype == np.int64 and seq.rest.dtype == np.float64 and seq.frames.dtype == np.float64
+    assert seq.parts["tip"].dtype == bool and seq.parts["tip"].sum() == 1
+    assert (seq.n_frames, seq.n_verts, seq.n_faces, len(seq)) == (2, 4, 4, 2)
+    with pytest.raises(ValueError):
+        seq.frames[0, 0, 0] = 5.0          # read-only: a cell cannot change another cell's data
+    with pytest.raises(AttributeError):
+        seq.name = "other"                  # frozen
+    assert "frames=2" in repr(seq)
+
+
+def test_sequence_does_not_alias_the_callers_arrays():
+    v, f = _tetra()
+    frames = np.stack([v, v])
+    seq = meshae.MeshSequence("t", f, v, frames)
+    frames[0, 0, 0] = 99.0
+    assert seq.frames[0, 0, 0] == 0.0
+
+
+def test_subset_keeps_mesh_and_parts():
+    v, f = _tetra()
+    seq = meshae.MeshSequence("t", f, v, np.stack([v, 2 * v, 3 * v]), {"a": np.ones(4, bool)})
+    sub = seq.subset(slice(0, 3, 2))
+    np.testing.assert_array_equal(sub.frames, seq.frames[[0, 2]])
+    assert sub.subset(1).n_frames == 1 and "a" in sub.parts
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(faces=np.array([[0, 1]])), "faces must have shape"),
+    (dict(faces=np.array([[0, 1, 4]])), "face indices must lie in [0, 4)"),
+    (dict(faces=np.array([[0, 1, -1]])), "face indices"),
+    (dict(rest=np.zeros((4, 2))), "rest must have shape"),
+    (dict(frames=np.zeros((2, 5, 3))), "frames must have shape (N, 4, 3)"),
+    (dict(rest=np.array([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0], [0, 0, 1]])),
+     "rest has non-finite coordinates at vertices 1"),
+    (dict(frames=np.full((1, 4, 3), np.inf)), "frames have non-finite"),
+    (dict(parts={"p": np.ones(3, bool)}), "part 'p' must be a (4,) mask"),
+])
+def test_sequence_rejects_bad_input_clearly(change, message):
+    v, f = _tetra()
+    kwargs = dict(name="bad", faces=f, rest=v, frames=v[None], parts={}) | change
+    with pytest.raises(meshae.MeshError) as err:
+        meshae.MeshSequence(**kwargs)
+    assert message in str(err.value) and "'bad'" in str(err.value)
+    assert isinstance(err.value, ValueError)
+
+
+# --- fast mode ----------------------------------------------------------------------------------
+
+def test_fast_mode_is_read_at_call_time(monkeypatch):
+    monkeypatch.delenv("MESHAE_FAST", raising=False)
+    assert not config.fast_mode() and config.train_steps() == config.FULL_TRAIN_STEPS
+    full = config.dataset_size("articulated")
+    monkeypatch.setenv("MESHAE_FAST", "1")
+    assert config.fast_mode() and config.train_steps() == config.FAST_TRAIN_STEPS
+    assert config.dataset_size("articulated")["n_verts"] < full["n_verts"]
+    assert "fast" in config.describe()
+    monkeypatch.setenv("MESHAE_FAST", "0")
+    assert not config.fast_mode()
+
+
+def test_sizes_match_the_paper_by_default_and_stay_small_in_fast_mode():
+    assert config.FULL_SIZES.keys() == config.FAST_SIZES.keys() == {"twisting_bar", "articulated", "flag", "bumps"}
+    for name, size in config.FULL_SIZES.items():
+        assert 2000 <= size["n_verts"] <= 5000 and 50 <= size["n_frames"] <= 150, name
+        assert config.FAST_SIZES[name]["n_verts"] <= 1000, name
+    assert config.FULL_TRAIN_STEPS == 2000           # the authors' setting (notes, section 2)
+
+
+def test_dataset_size_returns_a_copy_and_names_unknown_datasets():
+    config.dataset_size("flag")["n_verts"] = -1
+    assert config.dataset_size("flag")["n_verts"] > 0
+    with pytest.raises(KeyError, match="unknown dataset 'horse'"):
+        config.dataset_size("horse")
+
+
+# --- connectivity -------------------------------------------------------------------------------
+
+def test_edges_and_adjacency_match_a_brute_force_count():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    brute = {tuple(sorted((int(f[a]), int(f[b])))) for f in m.faces for a, b in [(0, 1), (1, 2), (2, 0)]}
+    e = mesh.edges(m.faces)
+    assert {tuple(x) for x in e} == brute and len(e) == len(brute)
+    a = mesh.adjacency(m.faces, len(m.vertices))
+    assert (a != a.T).nnz == 0 and a.diagonal().sum() == 0
+    deg = mesh.degrees(m.faces, len(m.vertices))
+    assert deg.sum() == 2 * len(brute) and set(np.unique(deg)) == {5, 6}   # icosahedron: 12 valence-5 vertices
+    assert (deg == 5).sum() == 12
+
+
+def test_components_count_pieces_and_isolated_vertices():
+    v, f = _tetra()
+    two = np.vstack([f, f + 4])
+    assert mesh.n_components(f, 4) == 1
+    assert mesh.n_components(two, 8) == 2
+    assert mesh.n_components(two, 9) == 3           # vertex 8 is isolated
+    assert len(np.unique(mesh.component_labels(two, 8)[:4])) == 1
+
+
+def test_manifold_problems_detects_each_defect():
+    v, f = _tetra()
+    assert mesh.manifold_problems(f, 4) == []
+    sheet = np.array([[0, 1, 2], [0, 2, 3]])
+    assert mesh.manifold_problems(sheet, 4) == [] and len(mesh.boundary_edges(sheet)) == 4
+    flipped = f.copy()
+    flipped[0] = flipped[0][::-1]
+    assert any("orientation" in p for p in mesh.manifold_problems(flipped, 4))
+    fin = np.vstack([f, [[1, 2, 4]]])                 # a fourth face on edge (1, 2)
+    assert any("more than two faces" in p for p in mesh.manifold_problems(fin, 5))
+    bowtie = np.array([[0, 1, 2], [0, 3, 4]])         # two fans touching at vertex 0
+    assert any("non-manifold vertices" in p and "vertex 0" in p for p in mesh.manifold_problems(bowtie, 5))
+    assert any("belong to no face" in p for p in mesh.manifold_problems(f, 5))
+    assert any("repeat a vertex" in p for p in mesh.manifold_problems(np.vstack([f, [[0, 0, 1]]]), 4))
+
+
+# --- selfcheck ----------------------------------------------------------------------------------
+
+def test_assert_matches_library_passes_equal_and_fails_different(capsys):
+    out = assert_matches_library(lambda x: (2 * x, {"s": x.sum()}), lambda x: (x + x, {"s": np.sum(x)}), np.ones(3))
+    assert out[1]["s"] == 3 and "matches" in capsys.readouterr().out
+    with pytest.raises(AssertionError):
+        assert_matches_library(lambda x: x * (1 + 1e-8), lambda x: x, np.ones(3))
+    with pytest.raises(AssertionError, match="shape"):
+        assert_matches_library(lambda x: x[:2], lambda x: x, np.ones(3))

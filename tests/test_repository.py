@@ -1,0 +1,240 @@
+"""The repository's own rules: one dependency list, clean notebooks, one source of code.
+
+These are the rules the README's "How this repository works" states; each test
+here fails when a change breaks one of them.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import re
+from pathlib import Path
+
+import pytest
+import tomllib
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+LIB = ROOT / "lib" / "meshae"
+
+
+def _cells(path: Path, kind: str | None = None) -> list[dict]:
+    cells = json.loads(path.read_text())["cells"]
+    return [c for c in cells if kind is None or c["cell_type"] == kind]
+
+
+def _source(cell: dict) -> str:
+    src = cell["source"]
+    return "".join(src) if isinstance(src, list) else src
+
+
+def _code(path: Path) -> str:
+    """A notebook's code cells as one Python module (IPython magics commented out)."""
+    lines = []
+    for cell in _cells(path, "code"):
+        for line in _source(cell).splitlines():
+            lines.append("# " + line if line.lstrip().startswith(("%", "!")) else line)
+    return "\n".join(lines)
+
+
+# --- 2. one dependency list ---------------------------------------------------------------
+
+def test_pyproject_lists_the_stack_with_lower_bounds():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    deps = {re.split(r"[<>=!~ \[]", d, maxsplit=1)[0].lower(): d for d in project["dependencies"]}
+    for name in ["jax", "numpy", "scipy", "trimesh", "pyvista", "libigl", "optax", "matplotlib", "tqdm",
+                 "ipywidgets"]:
+        assert name in deps, f"{name} missing from pyproject dependencies"
+        assert ">=" in deps[name], f"{name} needs a lower bound on the version tested"
+    dev = {re.split(r"[<>=!~ \[]", d, maxsplit=1)[0].lower() for d in project["optional-dependencies"]["dev"]}
+    assert {"pytest", "nbmake", "pytest-xdist", "ipykernel", "nbconvert", "ruff"} <= dev
+
+
+def test_environment_yml_installs_exactly_pyproject():
+    """environment.yml must not list packages of its own: its pip section installs `-e .[dev]` only."""
+    text = (ROOT / "environment.yml").read_text()
+    entries = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("- ")]
+    items = [e[2:].strip() for e in entries]
+    assert "conda-forge" in items
+    pythons = [i for i in items if i.startswith("python")]
+    assert pythons == ["python=3.11"], pythons
+    assert "pip" in items and "pip:" in items
+    others = set(items) - {"conda-forge", "python=3.11", "pip", "pip:", "-e .[dev]"}
+    assert not others, f"environment.yml lists packages that pyproject.toml does not own: {sorted(others)}"
+    assert "-e .[dev]" in items
+    requires = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["requires-python"]
+    assert requires == ">=3.11"
+
+
+# --- 5. notebooks ----------------------------------------------------------------------------
+
+def test_there_are_notebooks():
+    assert NOTEBOOKS, "no notebooks found"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_is_committed_clean(path):
+    nb = json.loads(path.read_text())
+    for i, cell in enumerate(nb["cells"]):
+        if cell["cell_type"] == "code":
+            assert not cell.get("outputs"), f"{path.name} cell {i} has outputs: run `make run` for executed copies"
+            assert cell.get("execution_count") is None, f"{path.name} cell {i} has an execution count"
+    assert nb["metadata"].get("kernelspec", {}).get("name") == "python3"
+
+
+def test_notebooks_are_numbered_in_order():
+    numbers = []
+    for path in NOTEBOOKS:
+        m = re.fullmatch(r"(\d\d)_[a-z0-9_]+\.ipynb", path.name)
+        assert m, f"{path.name}: notebooks are named NN_topic.ipynb"
+        numbers.append(int(m.group(1)))
+    assert numbers == list(range(len(numbers))), f"notebook numbers must run 00, 01, ... without gaps: {numbers}"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_opens_and_closes_as_a_chapter(path):
+    md = _cells(path, "markdown")
+    first, last = _source(md[0]), _source(md[-1])
+    number = path.name[:2]
+    assert first.startswith(f"# {number}"), f"{path.name}: first cell is the title '# {number} · ...'"
+    assert "Summary" in last, f"{path.name}: last markdown cell is the summary"
+    later = [p for p in NOTEBOOKS if p.name > path.name]
+    if later:
+        assert later[0].name in last, f"{path.name}: the summary names the next notebook {later[0].name}"
+    assert _cells(path)[-1]["cell_type"] == "markdown", f"{path.name}: ends with the summary cell"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_has_self_checks(path):
+    tree = ast.parse(_code(path))
+    asserts = [n for n in ast.walk(tree) if isinstance(n, ast.Assert)]
+    assert len(asserts) >= 3, f"{path.name}: self-check cells need asserts that fail on a wrong implementation"
+    assert any("Self-check" in _source(c) for c in _cells(path, "markdown")), \
+        f"{path.name}: mark self-check cells with a 'Self-check' heading"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_takes_sizes_from_meshae_config(path):
+    code = _code(path)
+    assert "MESHAE_FAST" not in code, f"{path.name} reads MESHAE_FAST: sizes come from meshae.config"
+    assert "os.environ" not in code, f"{path.name} reads the environment: sizes come from meshae.config"
+
+
+# --- 6. one source of truth for code ------------------------------------------------------------
+
+def _library_names() -> set[str]:
+    """Public function and class names defined anywhere in lib/meshae."""
+    names = set()
+    for path in LIB.rglob("*.py"):
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
+                names.add(node.name)
+    return names
+
+
+def _unchecked_shadows(code: str, library_names: set[str]) -> set[str]:
+    """Functions a notebook defines under a library name without comparing them to the library."""
+    tree = ast.parse(code)
+    defined = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    checked = set()
+    for node in ast.walk(tree):
+        func = getattr(node, "func", None)
+        name = getattr(func, "id", getattr(func, "attr", ""))
+        if isinstance(node, ast.Call) and name == "assert_matches_library" and node.args \
+                and isinstance(node.args[0], ast.Name):
+            checked.add(node.args[0].id)
+    return (defined & library_names) - checked
+
+
+def test_the_single_source_check_catches_an_unchecked_twin():
+    names = {"polar", "features"}
+    assert _unchecked_shadows("def polar(T):\n    return T", names) == {"polar"}
+    assert _unchecked_shadows("def polar(T):\n    return T\nassert_matches_library(polar, m.polar, 1)", names) == set()
+    assert _unchecked_shadows("def helper(T):\n    return T", names) == set()
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_functions_named_like_the_library_are_checked_against_it(path):
+    """Mechanism (b) of the README: the library is the source; a notebook's didactic twin must be compared."""
+    unchecked = _unchecked_shadows(_code(path), _library_names())
+    assert not unchecked, (f"{path.name} defines {sorted(unchecked)}, named like library functions, without "
+                           "assert_matches_library(...) against them")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebooks_do_not_import_each_other(path):
+    code = "\n".join(_source(c) for c in _cells(path, "code"))
+    assert not re.search(r"^\s*%run\b", code, re.M), f"{path.name}: %run another notebook; import meshae instead"
+    assert "import_ipynb" not in code and not re.search(r"^\s*(from|import)\s+notebooks\b", code, re.M), \
+        f"{path.name} imports another notebook; shared code belongs in lib/meshae"
+
+
+# --- dependencies run one way ----------------------------------------------------------------------
+
+PLOTTING = {"matplotlib", "pyvista", "vtk"}
+TOP_LAYER = {"viz", "cli", "grade", "__main__"}   # modules allowed to plot
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module a file imports; relative ones keep their dots ('.viz', '.errors')."""
+    mods = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            mods |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = "." * node.level + (node.module or "")
+            mods.add(base)
+            mods |= {base + ("." if node.module else "") + a.name for a in node.names}
+    return mods
+
+
+def _local(mod: str) -> str:
+    """'.viz.render' -> 'viz' for a relative import inside meshae, '' otherwise."""
+    return mod.lstrip(".").split(".")[0] if mod.startswith(".") else ""
+
+
+@pytest.mark.parametrize("path", sorted(LIB.rglob("*.py")), ids=lambda p: p.name)
+def test_library_never_imports_data_gen_or_notebooks(path):
+    mods = _imports(path)
+    assert not any(m == "data_gen" or m.startswith("data_gen.") for m in mods), f"{path.name} imports data_gen"
+    assert not any("notebooks" in m for m in mods), f"{path.name} imports a notebook"
+
+
+@pytest.mark.parametrize("path", sorted(LIB.rglob("*.py")), ids=lambda p: p.name)
+def test_numerics_never_import_plotting(path):
+    if path.stem in TOP_LAYER:
+        return
+    mods = _imports(path)
+    bad = {m for m in mods if m.split(".")[0] in PLOTTING or _local(m) in TOP_LAYER}
+    assert not bad, f"{path.name} is numerics but imports {sorted(bad)}"
+
+
+def test_acap_stands_alone():
+    """The representation depends on no other part of the method (the network builds on it, not vice versa)."""
+    path = LIB / "acap.py"
+    if not path.exists():
+        pytest.skip("meshae.acap not written yet")
+    allowed = {"", "errors", "mesh", "sequence", "config"}
+    for mod in _imports(path):
+        local = _local(mod)
+        assert local in allowed or local.startswith("_acap"), f"acap imports {mod}"
+
+
+# --- 3. the two commands ---------------------------------------------------------------------------
+
+def test_make_test_runs_ruff_units_and_notebooks_in_fast_mode():
+    make = (ROOT / "Makefile").read_text()
+    assert "ruff check" in make
+    test_recipe = make.split("\ntest:", 1)[1].split("\n\n", 1)[0]
+    assert "MESHAE_FAST=1" in test_recipe and "--nbmake" in test_recipe and "tests" in test_recipe
+    assert "ipykernel install --sys-prefix" in make
+    assert (ROOT / ".ci" / "run").read_text().strip().endswith("make test")
+
+
+def test_readme_quick_start_and_course_map():
+    readme = (ROOT / "README.md").read_text()
+    assert "make run" in readme and "make test" in readme and "conda env create -f environment.yml" in readme
+    for path in NOTEBOOKS:
+        assert path.name in readme, f"README course map lacks {path.name}"
+    assert "How this repository works" in readme and "Cite" in readme
