@@ -1,0 +1,512 @@
+"""Reading and writing mesh sequences: one OBJ, PLY or OFF file per frame.
+
+A sequence on disk is a folder (or a glob, or a list) of files that share one
+connectivity: the same vertex count, the same faces, vertex ``i`` of every file
+being the same point of the surface. :func:`load_sequence` turns such files into a
+:class:`~meshae.MeshSequence` and :func:`save_sequence` writes one back, so that
+``load_sequence(folder)`` after ``save_sequence(folder, seq)`` gives the same arrays
+bit for bit.
+
+Correspondence is everything here (the features of Section 3 of the paper compare
+vertex ``i`` of frame ``m`` with vertex ``i`` of the rest shape), so nothing is
+merged, reordered or dropped: files are read with trimesh's ``process=False``,
+and what trimesh returns is checked against the file's own vertex and face counts.
+Where the two differ (trimesh drops vertices after the last referenced one in an
+OBJ with ``f v/vt`` faces, splits an OBJ with several materials into copies, drops
+two-vertex ``f`` lines) the file is either made plain first or a
+:class:`~meshae.MeshError` says what is wrong, never a silently wrong mesh.
+
+Folder convention (written by :func:`save_sequence`, read by :func:`load_sequence`)::
+
+    folder/frame_0000.obj ... frame_<N-1>.obj   the frames, in natural order
+    folder/rest.obj                              the rest shape (not a frame)
+    folder/parts.npz                             optional: part name -> (V,) bool mask
+"""
+
+from __future__ import annotations
+
+import glob as _glob
+import io
+import os
+import re
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .errors import MeshError
+from .sequence import MeshSequence
+
+#: File extensions :func:`load_sequence` reads (compared case-insensitively).
+MESH_EXTENSIONS = (".obj", ".ply", ".off")
+
+#: Stem of the rest-shape file in a folder written by :func:`save_sequence`.
+REST_STEM = "rest"
+
+#: Name of the ground-truth parts file in such a folder.
+PARTS_FILE = "parts.npz"
+
+# 17 significant digits print every float64 so that parsing gives back the same bits.
+_FLOAT = "%.17g"
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_sequence(path_or_paths, rest=None) -> MeshSequence:
+    """Load frames of one mesh from a folder, a glob or a list of OBJ/PLY/OFF files.
+
+    Parameters
+    ----------
+    path_or_paths : str or Path, or a list of them
+        * A folder: every ``.obj``/``.ply``/``.off`` file in it (case-insensitive;
+          other files, sub-folders and hidden files such as macOS's ``._x.obj``
+          are ignored), in natural order (``frame2.obj`` before
+          ``frame10.obj``). A file named ``rest.<ext>`` is the rest shape and not a
+          frame, and ``parts.npz`` (if present) gives the ``parts`` masks: the
+          layout :func:`save_sequence` writes.
+        * A glob pattern (contains ``*``, ``?`` or ``[``): the matching files, in
+          natural order, taken literally (no ``rest``/``parts`` convention).
+        * A list (or any iterable) of files: taken in the order given (not re-sorted).
+        * One file: a sequence of one frame.
+        Formats may be mixed as long as the connectivity matches.
+    rest : None, int, or str/Path
+        The rest shape p_1. ``None``: the folder's ``rest.<ext>`` if there is one,
+        else the first frame. An ``int``: that index into the frame list (the rest
+        is then also a frame). A path: that file; it is also a frame when it is one
+        of the listed files, otherwise only the rest. In a folder with a
+        ``rest.<ext>`` file, a different ``rest`` is refused (ambiguous).
+
+    Returns
+    -------
+    MeshSequence
+        ``frames`` (N, V, 3) float64 in file order, ``rest`` (V, 3), ``faces`` (F, 3)
+        int64 exactly as in the files (polygons fan-triangulated by trimesh), and
+        ``name``: the folder's name, else the files' common stem.
+
+    Raises
+    ------
+    MeshError
+        Naming the file and the problem: unreadable or not a mesh, no vertices or no
+        faces, faces with fewer than 3 vertices, face indices out of range,
+        non-finite coordinates, a vertex count, face count or face list that differs
+        from the first file's, an empty folder or glob, a bad ``parts.npz``.
+    """
+    frame_paths, rest_path, parts_path, name = _resolve_inputs(path_or_paths, rest)
+    reference = rest_path if rest_path is not None else frame_paths[0]
+    first = _read_mesh(reference)
+    ref_verts, ref_faces = first[0], first[1]
+    frames = np.empty((len(frame_paths),) + ref_verts.shape)
+    for m, path in enumerate(frame_paths):
+        if _same_file(path, reference):
+            frames[m] = ref_verts
+            continue
+        verts, faces, _ = _read_mesh(path, first)
+        _check_same_connectivity(path, verts, faces, reference, ref_verts, ref_faces)
+        frames[m] = verts
+    parts = _read_parts(parts_path, ref_verts.shape[0]) if parts_path is not None else {}
+    return MeshSequence(name=name, faces=ref_faces, rest=ref_verts, frames=frames, parts=parts)
+
+
+def _resolve_inputs(path_or_paths, rest):
+    """(frame paths, rest path or None meaning frame 0, parts path or None, name)."""
+    rest_file = parts_path = None
+    if not isinstance(path_or_paths, (str, os.PathLike)):
+        frame_paths = [Path(p) for p in path_or_paths]
+        if not frame_paths:
+            raise MeshError("load_sequence: the list of files is empty")
+        name = _common_stem(frame_paths)
+    elif os.path.isdir(path_or_paths):
+        folder = Path(path_or_paths)
+        files = [p for p in folder.iterdir()
+                 if p.suffix.lower() in MESH_EXTENSIONS and not p.name.startswith(".") and p.is_file()]
+        rest_files = [p for p in files if p.stem.lower() == REST_STEM]
+        if len(rest_files) > 1:
+            raise MeshError(f"{folder}: several rest files ({', '.join(sorted(p.name for p in rest_files))}); "
+                            "keep one")
+        frame_paths = sorted((p for p in files if p not in rest_files), key=_natural_key)
+        if not frame_paths:
+            what = f"only a rest file ({rest_files[0].name}) and no frames" if rest_files else "no mesh files"
+            raise MeshError(f"{folder}: {what} (.obj, .ply, .off) in this folder")
+        if rest_files:
+            rest_file = rest_files[0]
+            if rest is not None and not (isinstance(rest, (str, os.PathLike)) and _same_file(rest, rest_file)):
+                raise MeshError(f"{folder}: the folder has its own rest shape {rest_file.name}, and rest={rest!r} "
+                                "differs; pass the frame files as a list or glob to choose another")
+        if (folder / PARTS_FILE).exists():
+            parts_path = folder / PARTS_FILE
+        name = folder.resolve().name
+    elif _glob.has_magic(str(path_or_paths)):
+        matches = [Path(p) for p in _glob.glob(str(path_or_paths))]
+        frame_paths = sorted((p for p in matches if p.is_file()), key=_natural_key)
+        if not frame_paths:
+            raise MeshError(f"{path_or_paths}: no files match this pattern")
+        name = _common_stem(frame_paths)
+    elif os.path.isfile(path_or_paths):
+        frame_paths = [Path(path_or_paths)]
+        name = _common_stem(frame_paths)
+    else:
+        raise MeshError(f"{path_or_paths}: no such file or folder")
+
+    if rest_file is not None:
+        return frame_paths, rest_file, parts_path, name
+    if rest is None:
+        return frame_paths, None, parts_path, name
+    if isinstance(rest, (int, np.integer)) and not isinstance(rest, bool):
+        if not -len(frame_paths) <= rest < len(frame_paths):
+            raise MeshError(f"load_sequence: rest={rest} is not an index into the {len(frame_paths)} frame files")
+        return frame_paths, frame_paths[rest], parts_path, name
+    if isinstance(rest, (str, os.PathLike)):
+        rest = Path(rest)
+        if not rest.is_file():
+            raise MeshError(f"{rest}: rest file does not exist")
+        return frame_paths, rest, parts_path, name
+    raise MeshError(f"load_sequence: rest must be None, an int index or a path, got {type(rest).__name__}")
+
+
+def _natural_key(path: Path):
+    """Sort key that orders runs of digits by value: ``frame2`` before ``frame10``."""
+    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", str(path))]
+
+
+def _common_stem(paths) -> str:
+    stems = [p.stem for p in paths]
+    name = os.path.commonprefix(stems).rstrip("0123456789_-. ")
+    return name or paths[0].resolve().parent.name or "sequence"
+
+
+def _same_file(a, b) -> bool:
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _check_same_connectivity(path, verts, faces, ref_path, ref_verts, ref_faces):
+    if verts.shape[0] != ref_verts.shape[0]:
+        raise MeshError(f"{path}: {verts.shape[0]} vertices, but {ref_path} has {ref_verts.shape[0]}")
+    if faces.shape[0] != ref_faces.shape[0]:
+        raise MeshError(f"{path}: {faces.shape[0]} triangles, but {ref_path} has {ref_faces.shape[0]}")
+    differ = np.flatnonzero((faces != ref_faces).any(axis=1))
+    if differ.size:
+        k = int(differ[0])
+        raise MeshError(f"{path}: triangle {k} is {faces[k].tolist()}, but in {ref_path} it is "
+                        f"{ref_faces[k].tolist()} ({differ.size} triangles differ); the files must share "
+                        "one connectivity")
+
+
+def _read_mesh(path: Path, reference=None):
+    """Read one file: ((V, 3) float64 vertices exactly as in the file and in its order, (F, 3) int64 triangles, key).
+
+    ``key`` is the OBJ's face text (None for other formats). When ``reference`` (an
+    earlier result) has the same key, the faces are those of the reference, because
+    the same text parses to the same faces, and trimesh parses only the vertices:
+    this halves the time to load a long sequence of OBJ frames.
+    """
+    ext = path.suffix.lower()
+    if ext not in MESH_EXTENSIONS:
+        raise MeshError(f"{path}: not a mesh file (expected one of {', '.join(MESH_EXTENSIONS)})")
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise MeshError(f"{path}: cannot read the file ({err.strerror or err})") from err
+    key = expected = None
+    if ext == ".obj":
+        v_text, key, expected = _plain_obj(path, data)
+        if v_text and not key:
+            raise MeshError(f"{path}: {expected[0]} vertices but no faces (a point cloud, not a mesh)")
+        if reference is not None and key == reference[2]:
+            verts = _trimesh_vertices(path, v_text)
+            _check_counts(path, verts, reference[1], expected)
+            return _check_finite(path, verts), reference[1], key
+        data = v_text + key
+    elif ext == ".off":
+        expected = _off_counts(path, data)
+    mesh = _trimesh_load(path, data, ext, force="mesh")
+    verts = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(mesh, "faces", np.empty((0, 3))), dtype=np.int64)
+    if ext == ".ply":
+        expected = _ply_counts(mesh)
+    if verts.shape[0] == 0:
+        raise MeshError(f"{path}: no vertices (an empty file, or no {ext[1:].upper()} mesh data)")
+    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
+        raise MeshError(f"{path}: no triangles (a point cloud, or faces that cannot be triangulated)")
+    _check_counts(path, verts, faces, expected)
+    if faces.min() < 0 or faces.max() >= verts.shape[0]:
+        raise MeshError(f"{path}: face indices must lie in [0, {verts.shape[0]}), got "
+                        f"[{faces.min()}, {faces.max()}]")
+    return _check_finite(path, verts), faces, key
+
+
+def _trimesh_load(path: Path, data: bytes, ext: str, **kwargs):
+    try:
+        return trimesh.load(io.BytesIO(data), file_type=ext[1:], process=False, maintain_order=True, **kwargs)
+    except Exception as err:  # trimesh raises anything from IndexError to struct.error on bad files
+        raise MeshError(f"{path}: cannot read as {ext[1:].upper()} ({type(err).__name__}: {err})") from err
+
+
+def _trimesh_vertices(path: Path, v_text: bytes) -> np.ndarray:
+    """The vertices of an OBJ's ``v`` lines (trimesh gives a point cloud for a file without faces)."""
+    if not v_text:
+        raise MeshError(f"{path}: no vertices (an empty file, or no OBJ mesh data)")
+    cloud = _trimesh_load(path, v_text, ".obj")
+    return np.asarray(getattr(cloud, "vertices", np.empty((0, 3))), dtype=np.float64)
+
+
+def _check_counts(path: Path, verts: np.ndarray, faces: np.ndarray, expected):
+    """Compare what trimesh read with the counts in the file: (n_verts, n_triangles, exact) or None."""
+    if expected is None:
+        return
+    n_verts, n_tris, exact = expected
+    if verts.shape[0] != n_verts:
+        raise MeshError(f"{path}: the file has {n_verts} vertices but trimesh read {verts.shape[0]}; "
+                        "refusing a mesh whose vertex order may not be the file's")
+    if (faces.shape[0] != n_tris) if exact else (faces.shape[0] < n_tris):
+        raise MeshError(f"{path}: the file's faces make {n_tris} triangles but trimesh read {faces.shape[0]} "
+                        "(a face with fewer than 3 vertices?)")
+
+
+def _check_finite(path: Path, verts: np.ndarray) -> np.ndarray:
+    bad = np.flatnonzero(~np.isfinite(verts).all(axis=1))
+    if bad.size:
+        raise MeshError(f"{path}: non-finite coordinates at vertices {bad[:5].tolist()}"
+                        + (f" and {bad.size - 5} more" if bad.size > 5 else ""))
+    return verts
+
+
+def _plain_obj(path: Path, data: bytes):
+    """The OBJ reduced to its ``v`` lines and vertex-index-only ``f`` lines, and the counts they imply.
+
+    trimesh's OBJ reader drops vertices after the last referenced one when faces
+    carry texture/normal indices (``f 1/1/1 ...``), and splits a file with several
+    materials or objects into copies of the vertices; given only ``v`` and plain ``f``
+    lines it keeps exactly the file's vertices in their order.
+    Returns (v bytes, f bytes, (n_verts, n_triangles, exact=True)).
+    """
+    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\\\n", "")
+    lines = re.findall(r"^[ \t]*([vf])[ \t]+([^\n]*)", text, flags=re.MULTILINE)
+    v_rests = [rest for kind, rest in lines if kind == "v"]
+    if any(kind == "f" and "-" in rest for kind, rest in lines):
+        lines = _absolute_obj_indices(lines)
+    f_text = re.sub(r"/\S*", "", "\n".join(rest for kind, rest in lines if kind == "f"))
+    n_faces = f_text.count("\n") + 1 if f_text else 0
+    sizes = _tokens_per_line(f_text, n_faces)
+    short = np.flatnonzero(sizes < 3)
+    if short.size:
+        raise MeshError(f"{path}: face {int(short[0])} has {int(sizes[short[0]])} vertices; a face needs at least 3")
+    indices = np.array(f_text.split(), dtype=object)
+    try:
+        indices = indices.astype(np.int64)
+    except (ValueError, OverflowError) as err:
+        raise MeshError(f"{path}: a face has a vertex index that is not an integer ({err})") from err
+    bad = np.flatnonzero((indices < 1) | (indices > len(v_rests)))
+    if bad.size:
+        face = int(np.searchsorted(np.cumsum(sizes), bad[0], side="right"))
+        raise MeshError(f"{path}: face {face} refers to vertex {int(indices[bad[0]])}, but the file has "
+                        f"{len(v_rests)} vertices (OBJ indices run from 1)")
+    v_text = ("v " + "\nv ".join(v_rests) + "\n") if v_rests else ""
+    f_text = ("f " + f_text.replace("\n", "\nf ") + "\n") if f_text else ""
+    return v_text.encode(), f_text.encode(), (len(v_rests), int((sizes - 2).sum()), True)
+
+
+def _tokens_per_line(text: str, n_lines: int) -> np.ndarray:
+    """Number of whitespace-separated tokens on each line of ``text``, vectorised over its bytes."""
+    if not n_lines:
+        return np.zeros(0, dtype=np.int64)
+    chars = np.frombuffer(text.encode(), dtype=np.uint8)
+    in_token = (chars != ord(" ")) & (chars != ord("\t")) & (chars != ord("\n"))
+    starts = in_token & ~np.concatenate(([False], in_token[:-1]))
+    line = np.cumsum(chars == ord("\n"))
+    return np.bincount(line[starts], minlength=n_lines)
+
+
+def _absolute_obj_indices(lines):
+    """Turn OBJ's relative (negative) face indices, counted back from the last ``v`` so far, into absolute ones."""
+    out, n_v = [], 0
+    for kind, rest in lines:
+        if kind == "v":
+            n_v += 1
+        else:
+            tokens = [re.sub(r"/\S*", "", t) for t in rest.split()]
+            rest = " ".join(str(n_v + 1 + int(t)) if t.startswith("-") else t for t in tokens)
+        out.append((kind, rest))
+    return out
+
+
+def _off_counts(path: Path, data: bytes):
+    """(n_verts, n_faces, exact=False) from an OFF header: polygons give at least one triangle each."""
+    text = re.sub(r"#.*", "", data.decode("utf-8", errors="replace"))
+    match = re.match(r"\s*C?OFF\s+(\d+)\s+(\d+)", text)
+    if match is None:
+        raise MeshError(f"{path}: not an OFF file (no 'OFF' header with vertex and face counts)")
+    return int(match.group(1)), int(match.group(2)), False
+
+
+def _ply_counts(mesh):
+    raw = mesh.metadata.get("_ply_raw", {}) if hasattr(mesh, "metadata") else {}
+    if "vertex" not in raw:
+        return None
+    n_faces = raw["face"]["length"] if "face" in raw else 0
+    return int(raw["vertex"]["length"]), int(n_faces), False
+
+
+def _read_parts(path: Path, n_verts: int) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            parts = {key: archive[key] for key in archive.files}
+    except Exception as err:  # a truncated or foreign file: zipfile, pickle or value errors
+        raise MeshError(f"{path}: cannot read the parts file ({type(err).__name__}: {err})") from err
+    for key, mask in parts.items():
+        if mask.shape != (n_verts,) or mask.dtype != bool:
+            raise MeshError(f"{path}: part {key!r} must be a ({n_verts},) bool mask, got {mask.dtype} {mask.shape}")
+    return parts
+
+
+# --------------------------------------------------------------------------- saving
+
+
+def save_sequence(folder, seq: MeshSequence, fmt: str = "obj", overwrite: bool = False) -> list[Path]:
+    """Write ``seq`` to ``folder``: one file per frame, the rest shape, the parts.
+
+    Layout (what :func:`load_sequence` reads back from the folder)::
+
+        folder/frame_0000.<fmt> ... frame_<N-1>.<fmt>   zero-padded to fit N (at least 4 digits)
+        folder/rest.<fmt>                               the rest shape; not a frame on loading
+        folder/parts.npz                                part name -> (V,) bool mask, only if seq.parts
+
+    ``load_sequence(folder)`` then gives back the same ``rest``, ``frames``, ``faces``
+    and ``parts``, bit for bit: OBJ and OFF coordinates are written with 17
+    significant digits (enough for any float64), PLY as binary little-endian
+    float64 (trimesh's own writers round to fixed decimals or to float32).
+
+    Parameters
+    ----------
+    folder : str or Path
+        Created if missing.
+    seq : MeshSequence
+    fmt : {"obj", "ply", "off"}
+    overwrite : bool
+        Existing files of the layout above are replaced only if True; otherwise a
+        MeshError names the first one. Other mesh files in the folder are always
+        refused (they would be read back as frames); remove them first.
+
+    Returns
+    -------
+    list of Path
+        The files written, frames first.
+
+    Every file is first written to a temporary file in the folder and renamed into
+    place only when all are written, so an interrupted or failed save leaves no
+    truncated file and, unless it fails during the final renames, no new file at all.
+    """
+    fmt = str(fmt).lower().lstrip(".")
+    if fmt not in ("obj", "ply", "off"):
+        raise MeshError(f"save_sequence: fmt must be 'obj', 'ply' or 'off', got {fmt!r}")
+    folder = Path(folder)
+    if seq.n_frames == 0:
+        raise MeshError(f"save_sequence: sequence {seq.name!r} has no frames to write")
+    if folder.exists() and not folder.is_dir():
+        raise MeshError(f"{folder}: exists and is not a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+
+    width = max(4, len(str(seq.n_frames - 1)))
+    names = [f"frame_{m:0{width}d}.{fmt}" for m in range(seq.n_frames)] + [f"{REST_STEM}.{fmt}"]
+    shapes = list(seq.frames) + [seq.rest]
+    parts_target = folder / PARTS_FILE
+    targets = [folder / n for n in names] + ([parts_target] if seq.parts else [])
+    _check_targets(folder, targets, overwrite)
+    stale_parts = not seq.parts and parts_target.exists()
+    if stale_parts and not overwrite:
+        raise MeshError(f"{parts_target}: exists and this sequence has no parts (pass overwrite=True to remove it)")
+
+    encode = {"obj": _obj_bytes, "off": _off_bytes, "ply": _ply_bytes}[fmt]
+    faces_block = _faces_block(fmt, seq.faces)
+    temps = []
+    try:
+        for target, verts in zip(targets, shapes):
+            temps.append(_write_temp(target, encode(verts, seq.faces, faces_block)))
+        if seq.parts:
+            temps.append(_write_temp(parts_target, _npz_bytes(seq.parts)))
+    except BaseException:
+        for temp in temps:
+            _remove_quietly(temp)
+        raise
+    for temp, target in zip(temps, targets):
+        os.replace(temp, target)
+    if stale_parts:
+        parts_target.unlink()
+    return targets
+
+
+def _npz_bytes(arrays: dict) -> bytes:
+    """An ``.npz`` archive of ``arrays`` (by hand: ``np.savez(f, **parts)`` fails on a part named "file")."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for key, array in arrays.items():
+            with archive.open(f"{key}.npy", "w") as member:
+                np.lib.format.write_array(member, np.asarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def _check_targets(folder: Path, targets, overwrite: bool):
+    for target in targets:
+        if target.exists() and not overwrite:
+            raise MeshError(f"{target}: exists (pass overwrite=True to replace it)")
+    planned = {t.name for t in targets}
+    for other in sorted(folder.iterdir(), key=_natural_key):
+        if other.suffix.lower() in MESH_EXTENSIONS and other.name not in planned:
+            raise MeshError(f"{other}: a mesh file that is not part of this sequence; load_sequence would read it "
+                            "as a frame, so remove it or save into another folder")
+
+
+def _write_temp(target: Path, data: bytes) -> Path:
+    fd, temp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+    except BaseException:
+        _remove_quietly(Path(temp))
+        raise
+    return Path(temp)
+
+
+def _remove_quietly(path: Path):
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def _faces_block(fmt: str, faces: np.ndarray) -> bytes:
+    """The face part of a file, the same for every frame, so it is formatted once."""
+    if fmt == "obj":
+        return (("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist())).encode()
+    if fmt == "off":
+        return (("3 %d %d %d\n" * len(faces)) % tuple(faces.ravel().tolist())).encode()
+    if faces.size and faces.max() > np.iinfo(np.int32).max:
+        raise MeshError("save_sequence: PLY faces are written as int32, and the mesh has more vertices than that")
+    packed = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    packed["n"] = 3
+    packed["i"] = faces
+    return packed.tobytes()
+
+
+def _coords_text(prefix: str, verts: np.ndarray) -> str:
+    line = f"{prefix}{_FLOAT} {_FLOAT} {_FLOAT}\n"
+    return (line * len(verts)) % tuple(verts.ravel().tolist())
+
+
+def _obj_bytes(verts, faces, faces_block) -> bytes:
+    return b"# meshae.io.save_sequence\n" + _coords_text("v ", verts).encode() + faces_block
+
+
+def _off_bytes(verts, faces, faces_block) -> bytes:
+    return f"OFF\n{len(verts)} {len(faces)} 0\n".encode() + _coords_text("", verts).encode() + faces_block
+
+
+def _ply_bytes(verts, faces, faces_block) -> bytes:
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment meshae.io.save_sequence\n"
+        f"element vertex {len(verts)}\nproperty double x\nproperty double y\nproperty double z\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    return header.encode() + np.ascontiguousarray(verts, dtype="<f8").tobytes() + faces_block

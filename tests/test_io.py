@@ -1,0 +1,356 @@
+"""meshae.io: sequences of OBJ/PLY/OFF files in and out, bit for bit, with clear errors."""
+
+from pathlib import Path
+
+import meshae.io as mio
+import numpy as np
+import pytest
+import trimesh
+from meshae import MeshError, MeshSequence
+
+
+def _sequence(n_frames=3, subdivisions=1, parts=True, seed=0):
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    verts = np.asarray(ico.vertices)
+    rng = np.random.default_rng(seed)
+    # random full-precision coordinates, some tiny and some large, so that any rounding on the way shows
+    scale = np.array([1.0, 1e-9, 1e7])
+    frames = verts[None] * scale + rng.normal(size=(n_frames,) + verts.shape) * scale
+    rest = verts * scale + rng.normal(size=verts.shape) / 3
+    masks = {"upper": verts[:, 2] > 0, "file": verts[:, 0] > 0.5} if parts else {}
+    return MeshSequence("ico", ico.faces, rest, frames, masks)
+
+
+def _write_obj(path, verts, faces, corner="{0}"):
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in verts]
+    lines += ["f " + " ".join(corner.format(i + 1) for i in f) for f in faces]
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _assert_same(a, b):
+    assert np.array_equal(a.rest, b.rest)
+    assert np.array_equal(a.frames, b.frames)
+    assert np.array_equal(a.faces, b.faces)
+    assert sorted(a.parts) == sorted(b.parts)
+    for key in a.parts:
+        assert np.array_equal(a.parts[key], b.parts[key])
+
+
+@pytest.mark.parametrize("fmt", ["obj", "ply", "off"])
+def test_save_then_load_gives_back_the_same_arrays(tmp_path, fmt):
+    seq = _sequence()
+    written = mio.save_sequence(tmp_path / "out", seq, fmt=fmt)
+    assert [p.name for p in written] == [f"frame_000{m}.{fmt}" for m in range(3)] + [f"rest.{fmt}", "parts.npz"]
+    back = mio.load_sequence(tmp_path / "out")
+    _assert_same(seq, back)
+    assert back.name == "out"
+    assert back.frames.dtype == np.float64 and back.faces.dtype == np.int64
+
+
+def test_save_without_parts_and_zero_padding_fits_n(tmp_path):
+    seq = _sequence(n_frames=10001, subdivisions=0, parts=False)
+    mio.save_sequence(tmp_path / "long", seq, fmt="ply")
+    names = sorted(p.name for p in (tmp_path / "long").iterdir())
+    assert len(names) == 10002 and not (tmp_path / "long" / "parts.npz").exists()
+    assert names[0] == "frame_00000.ply" and names[-2] == "frame_10000.ply" and names[-1] == "rest.ply"
+    short = seq.subset(slice(0, 12))
+    mio.save_sequence(tmp_path / "short", short, fmt="ply")
+    _assert_same(short, mio.load_sequence(tmp_path / "short"))
+
+
+def test_folder_is_loaded_in_natural_order_and_ignores_other_files(tmp_path):
+    seq = _sequence(n_frames=12, subdivisions=0, parts=False)
+    for m, frame in enumerate(seq.frames):
+        # mixed formats and case are fine as long as the connectivity matches
+        ext = [".obj", ".OFF", ".ply"][m % 3]
+        target = tmp_path / f"pose{m}{ext}"
+        if ext == ".obj":
+            _write_obj(target, frame, seq.faces)
+        else:
+            trimesh.Trimesh(frame, seq.faces, process=False).export(target, file_type=ext[1:].lower())
+    (tmp_path / "notes.txt").write_text("not a mesh")
+    (tmp_path / "._pose1.obj").write_bytes(b"\x00\x05\x16\x07 macOS resource fork")
+    (tmp_path / "sub.obj").mkdir()
+    back = mio.load_sequence(tmp_path)
+    # PLY/OFF frames went through trimesh's own (rounding) writers, so compare with a tolerance there
+    np.testing.assert_allclose(back.frames, seq.frames, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(back.frames[0::3], seq.frames[0::3])  # the hand-written OBJs: exact
+    np.testing.assert_array_equal(back.rest, back.frames[0])  # no rest file: the first frame
+    assert back.name == tmp_path.name
+
+
+def test_glob_is_natural_sorted_and_a_list_keeps_its_order(tmp_path):
+    seq = _sequence(n_frames=11, subdivisions=0, parts=False)
+    paths = []
+    for m, frame in enumerate(seq.frames):
+        paths.append(tmp_path / f"frame{m}.obj")
+        _write_obj(paths[-1], frame, seq.faces)
+    globbed = mio.load_sequence(str(tmp_path / "frame*.obj"))
+    np.testing.assert_array_equal(globbed.frames, seq.frames)  # frame2 before frame10
+    assert globbed.name == "frame"
+    order = [3, 10, 0, 2]
+    listed = mio.load_sequence([paths[i] for i in order])
+    np.testing.assert_array_equal(listed.frames, seq.frames[order])
+    np.testing.assert_array_equal(listed.rest, seq.frames[3])
+
+
+def test_rest_by_index_and_by_path(tmp_path):
+    seq = _sequence(n_frames=4, subdivisions=0, parts=False)
+    paths = []
+    for m, frame in enumerate(seq.frames):
+        paths.append(tmp_path / f"f{m}.obj")
+        _write_obj(paths[-1], frame, seq.faces)
+    outside = tmp_path / "elsewhere" / "base.obj"
+    outside.parent.mkdir()
+    _write_obj(outside, seq.rest, seq.faces)
+    by_index = mio.load_sequence(paths, rest=2)
+    np.testing.assert_array_equal(by_index.rest, seq.frames[2])
+    np.testing.assert_array_equal(by_index.frames, seq.frames)  # the rest stays a frame
+    by_negative = mio.load_sequence(paths, rest=-1)
+    np.testing.assert_array_equal(by_negative.rest, seq.frames[3])
+    inside = mio.load_sequence(tmp_path, rest=paths[1])
+    np.testing.assert_array_equal(inside.rest, seq.frames[1])
+    assert inside.n_frames == 4
+    separate = mio.load_sequence(tmp_path, rest=outside)
+    np.testing.assert_array_equal(separate.rest, seq.rest)
+    np.testing.assert_array_equal(separate.frames, seq.frames)
+    with pytest.raises(MeshError, match="not an index"):
+        mio.load_sequence(paths, rest=4)
+
+
+def test_folder_rest_file_conflicts_with_another_rest(tmp_path):
+    seq = _sequence(n_frames=2, subdivisions=0, parts=False)
+    mio.save_sequence(tmp_path, seq)
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path, rest=tmp_path / "rest.obj").rest, seq.rest)
+    with pytest.raises(MeshError, match="rest.obj"):
+        mio.load_sequence(tmp_path, rest=0)
+
+
+def test_obj_with_texture_and_normal_indices_keeps_the_v_lines(tmp_path):
+    seq = _sequence(n_frames=1, subdivisions=1, parts=False)
+    verts, faces = seq.frames[0], seq.faces
+    path = tmp_path / "textured.obj"
+    rng = np.random.default_rng(1)
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in verts]
+    lines += [f"vt {u} {v}" for u, v in rng.random((2 * len(verts), 2))]
+    lines += ["vn 0 0 1", "usemtl a"]
+    # per-corner texture indices that differ at every corner: trimesh would split (or drop) vertices
+    for k, f in enumerate(faces):
+        if k == len(faces) // 2:
+            lines.append("usemtl b")
+        lines.append("f " + " ".join(f"{i + 1}/{3 * k + c + 1}/1" for c, i in enumerate(f)))
+    path.write_text("mtllib missing.mtl\no thing\n" + "\n".join(lines) + "\n")
+    back = mio.load_sequence([path])
+    np.testing.assert_array_equal(back.rest, verts)
+    np.testing.assert_array_equal(back.faces, faces)
+
+
+def test_unreferenced_vertices_are_kept_in_place(tmp_path):
+    verts = np.array([[0.0, 0, 0], [9, 9, 9], [1, 0, 0], [0, 1, 0], [1, 1, 0], [7, 7, 7]])
+    faces = np.array([[0, 2, 3], [2, 4, 3]])  # vertices 1 and 5 (the last) are not in any face
+    for k, corner in enumerate(["{0}", "{0}/{0}", "{0}//1", "{0}/1/1"]):
+        path = tmp_path / f"loose{k}.obj"
+        _write_obj(path, verts, faces, corner)
+        back = mio.load_sequence([path])
+        np.testing.assert_array_equal(back.rest, verts)
+        np.testing.assert_array_equal(back.faces, faces)
+    for fmt in ["ply", "off"]:
+        mio.save_sequence(tmp_path / fmt, MeshSequence("loose", faces, verts, verts[None]), fmt=fmt)
+        np.testing.assert_array_equal(mio.load_sequence(tmp_path / fmt).rest, verts)
+
+
+def test_obj_quads_relative_indices_and_polygons(tmp_path):
+    verts = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]])
+    text = "".join(f"v {x} {y} {z}\n" for x, y, z in verts) + "f 1 2 3 4\nf -4 -1 -3\n"
+    (tmp_path / "quad.obj").write_text(text)
+    back = mio.load_sequence(tmp_path)
+    assert back.n_faces == 3
+    np.testing.assert_array_equal(back.faces[2], [1, 4, 2])
+    # the quad's two triangles cover it: together they use its four corners
+    assert set(back.faces[:2].ravel()) == {0, 1, 2, 3}
+
+
+def _two_frames(tmp_path, seq=None):
+    seq = seq or _sequence(n_frames=2, subdivisions=0, parts=False)
+    for m, frame in enumerate(seq.frames):
+        _write_obj(tmp_path / f"{m:04d}.obj", frame, seq.faces)
+    return seq
+
+
+def test_differing_vertex_count_names_both_files(tmp_path):
+    seq = _two_frames(tmp_path)
+    _write_obj(tmp_path / "0001.obj", np.vstack([seq.frames[1], [[0, 0, 0]]]), seq.faces)
+    with pytest.raises(MeshError, match=r"0001\.obj: 13 vertices, but .*0000\.obj has 12"):
+        mio.load_sequence(tmp_path)
+
+
+def test_differing_faces_name_the_file_and_the_face(tmp_path):
+    seq = _two_frames(tmp_path)
+    faces = seq.faces.copy()
+    faces[5] = faces[5][[1, 0, 2]]
+    _write_obj(tmp_path / "0001.obj", seq.frames[1], faces)
+    with pytest.raises(MeshError, match=r"0001\.obj: triangle 5 is"):
+        mio.load_sequence(tmp_path)
+    _write_obj(tmp_path / "0001.obj", seq.frames[1], seq.faces[:-1])
+    with pytest.raises(MeshError, match=r"0001\.obj: 19 triangles, but .*0000\.obj has 20"):
+        mio.load_sequence(tmp_path)
+
+
+def test_nan_coordinate_is_refused(tmp_path):
+    _two_frames(tmp_path)
+    path = tmp_path / "0001.obj"
+    lines = path.read_text().splitlines()
+    lines[3] = "v 0.5 nan 0.25"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MeshError, match=r"0001\.obj: non-finite coordinates at vertices \[3\]"):
+        mio.load_sequence(tmp_path)
+
+
+@pytest.mark.parametrize("bad_face, problem", [("f 1 2 13", "refers to vertex 13"),
+                                               ("f 0 1 2", "refers to vertex 0"),
+                                               ("f 1 2", "has 2 vertices"),
+                                               ("f 1 2 x", "not an integer")])
+def test_bad_obj_faces_are_refused(tmp_path, bad_face, problem):
+    _two_frames(tmp_path)
+    path = tmp_path / "0001.obj"
+    path.write_text(path.read_text() + bad_face + "\n")
+    with pytest.raises(MeshError, match=rf"0001\.obj: .*{problem}"):
+        mio.load_sequence(tmp_path)
+
+
+def test_bad_off_face_index_is_refused(tmp_path):
+    (tmp_path / "a.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n")
+    with pytest.raises(MeshError, match=r"a\.off: "):
+        mio.load_sequence(tmp_path)
+
+
+def test_empty_folder_and_folder_without_meshes(tmp_path):
+    with pytest.raises(MeshError, match="no mesh files"):
+        mio.load_sequence(tmp_path)
+    (tmp_path / "readme.md").write_text("# frames go here")
+    with pytest.raises(MeshError, match=rf"{tmp_path.name}: no mesh files"):
+        mio.load_sequence(tmp_path)
+    with pytest.raises(MeshError, match="no files match"):
+        mio.load_sequence(str(tmp_path / "*.obj"))
+    with pytest.raises(MeshError, match="no such file"):
+        mio.load_sequence(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("name, content", [("junk.obj", b"\x00\x01garbage\xff\n"), ("junk.ply", b"ply\nnonsense"),
+                                           ("junk.off", b"hello"), ("empty.obj", b""),
+                                           ("points.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n")])
+def test_garbage_files_are_refused_with_their_name(tmp_path, name, content):
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(MeshError, match=name.replace(".", r"\.")):
+        mio.load_sequence(tmp_path)
+
+
+def test_unreadable_file_is_refused(tmp_path, monkeypatch):
+    _two_frames(tmp_path)
+    real = Path.read_bytes
+
+    def denied(self):  # chmod 0 does not stop root, so refuse the read here
+        if self.name == "0001.obj":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self)
+
+    monkeypatch.setattr(Path, "read_bytes", denied)
+    with pytest.raises(MeshError, match=r"0001\.obj: cannot read the file \(Permission denied\)"):
+        mio.load_sequence(tmp_path)
+
+
+def test_a_directory_named_like_a_mesh_is_not_read(tmp_path):
+    _two_frames(tmp_path)
+    (tmp_path / "0002.obj").mkdir()
+    assert mio.load_sequence(tmp_path).n_frames == 2
+    with pytest.raises(MeshError, match=r"0002\.obj: cannot read"):
+        mio.load_sequence([tmp_path / "0000.obj", tmp_path / "0002.obj"])
+
+
+def test_bad_parts_file_is_refused(tmp_path):
+    seq = _sequence(n_frames=1, subdivisions=0)
+    mio.save_sequence(tmp_path, seq)
+    np.savez(tmp_path / "parts.npz", upper=np.ones(5, bool))
+    with pytest.raises(MeshError, match=r"parts\.npz: part 'upper'"):
+        mio.load_sequence(tmp_path)
+    (tmp_path / "parts.npz").write_bytes(b"not a zip")
+    with pytest.raises(MeshError, match=r"parts\.npz: cannot read"):
+        mio.load_sequence(tmp_path)
+
+
+def test_save_refuses_to_overwrite_unless_asked(tmp_path):
+    seq = _sequence(n_frames=2, subdivisions=0)
+    mio.save_sequence(tmp_path, seq)
+    before = (tmp_path / "frame_0000.obj").read_bytes()
+    moved = MeshSequence("moved", seq.faces, seq.rest + 1, seq.frames + 1, seq.parts)
+    with pytest.raises(MeshError, match=r"frame_0000\.obj: exists"):
+        mio.save_sequence(tmp_path, moved)
+    assert (tmp_path / "frame_0000.obj").read_bytes() == before
+    mio.save_sequence(tmp_path, moved, overwrite=True)
+    _assert_same(moved, mio.load_sequence(tmp_path))
+
+
+def test_save_refuses_a_folder_with_other_meshes(tmp_path):
+    seq = _sequence(n_frames=3, subdivisions=0, parts=False)
+    mio.save_sequence(tmp_path, seq)
+    with pytest.raises(MeshError, match=r"frame_0002\.obj: a mesh file that is not part"):
+        mio.save_sequence(tmp_path, seq.subset(slice(0, 2)), overwrite=True)
+    with pytest.raises(MeshError, match="not part"):
+        mio.save_sequence(tmp_path, seq, fmt="ply")
+    with pytest.raises(MeshError, match="fmt"):
+        mio.save_sequence(tmp_path / "x", seq, fmt="stl")
+    with pytest.raises(MeshError, match="no frames"):
+        mio.save_sequence(tmp_path / "x", seq.subset(slice(0, 0)))
+    (tmp_path / "lonely").mkdir()
+    (tmp_path / "rest.obj").rename(tmp_path / "lonely" / "rest.obj")
+    with pytest.raises(MeshError, match=r"lonely: only a rest file \(rest\.obj\) and no frames"):
+        mio.load_sequence(tmp_path / "lonely")
+
+
+def test_stale_parts_file_needs_overwrite(tmp_path):
+    seq = _sequence(n_frames=1, subdivisions=0)
+    mio.save_sequence(tmp_path, seq)
+    bare = MeshSequence("bare", seq.faces, seq.rest, seq.frames)
+    with pytest.raises(MeshError, match=r"exists"):
+        mio.save_sequence(tmp_path, bare)
+    mio.save_sequence(tmp_path, bare, overwrite=True)
+    assert mio.load_sequence(tmp_path).parts == {}
+
+
+def test_failed_save_leaves_no_file_behind(tmp_path, monkeypatch):
+    seq = _sequence(n_frames=5, subdivisions=0)
+    calls = []
+    real = mio._obj_bytes
+
+    def failing(verts, faces, block):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # as if the user interrupted mid-save
+        return real(verts, faces, block)
+
+    monkeypatch.setattr(mio, "_obj_bytes", failing)
+    with pytest.raises(KeyboardInterrupt):
+        mio.save_sequence(tmp_path / "out", seq)
+    assert list((tmp_path / "out").iterdir()) == []
+    # and an existing sequence is left as it was when the overwrite fails
+    monkeypatch.setattr(mio, "_obj_bytes", real)
+    mio.save_sequence(tmp_path / "out", seq)
+    before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
+    calls.clear()
+    monkeypatch.setattr(mio, "_obj_bytes", failing)
+    moved = MeshSequence("moved", seq.faces, seq.rest + 1, seq.frames + 1, seq.parts)
+    with pytest.raises(KeyboardInterrupt):
+        mio.save_sequence(tmp_path / "out", moved, overwrite=True)
+    assert {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()} == before
+
+
+def test_load_is_fast_for_a_long_sequence(tmp_path):
+    # 40 frames of a 2.5k-vertex mesh: a guard against per-vertex Python loops creeping in
+    import time
+
+    seq = _sequence(n_frames=40, subdivisions=4, parts=False)
+    mio.save_sequence(tmp_path, seq)
+    start = time.perf_counter()
+    back = mio.load_sequence(tmp_path)
+    assert time.perf_counter() - start < 4.0
+    np.testing.assert_array_equal(back.frames, seq.frames)
