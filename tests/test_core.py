@@ -1,9 +1,10 @@
 """MeshSequence, MeshError, the fast-mode switch and mesh connectivity."""
 
-import meshae
 import numpy as np
 import pytest
 import trimesh
+
+import meshae
 from meshae import config, mesh
 from meshae.selfcheck import assert_matches_library
 

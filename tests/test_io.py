@@ -2,10 +2,11 @@
 
 from pathlib import Path
 
-import meshae.io as mio
 import numpy as np
 import pytest
 import trimesh
+
+import meshae.io as mio
 from meshae import MeshError, MeshSequence
 
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import pyvista as pv
 import trimesh
-from meshae import MeshError, viz
 from PIL import Image
+
+from meshae import MeshError, viz
 
 WHITE = np.array([255, 255, 255])
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import io
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,6 +165,7 @@ def render_grid(verts_list, faces, scalars=None, *, titles=None, ncols=None, cli
     """
     import pyvista as pv
 
+    _quiet_offscreen_warning()
     shapes, faces, fields = _checked_inputs(verts_list, faces, scalars)
     n = len(shapes)
     ncols = n if ncols is None else int(ncols)
@@ -256,6 +258,20 @@ def _finite_range(fields):
     lo, hi = float(values.min()), float(values.max())
     # a constant field: a range around it, so vtk's lookup table is not degenerate
     return (lo - 0.5, hi + 0.5) if hi == lo else (lo, hi)
+
+
+def _quiet_offscreen_warning():
+    """Hide VTK's 'bad X server connection' warning where there is no display.
+
+    Off-screen rendering does not need an X server, so on a headless machine (CI, a
+    notebook server) the warning is noise in every notebook's output. Only VTK's
+    logger threshold for stderr changes, and only when no display is set.
+    """
+    if os.environ.get("DISPLAY"):
+        return
+    import vtk
+
+    vtk.vtkLogger.SetStderrVerbosity(vtk.vtkLogger.VERBOSITY_ERROR)
 
 
 def _theme():
