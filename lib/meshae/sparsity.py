@@ -1,0 +1,114 @@
+"""The sparsity terms of the loss (Tan et al. 2018, Sec. 4, Eqs. 4-7), in JAX.
+
+C is the fully connected map of Eq. 2, shape (K, mu V): z = C f, where f is the
+(V, mu) output of the last convolution flattened row by row (vertex-major).
+So the mu numbers of component k at vertex i are ``C[k].reshape(V, mu)[i]``,
+written C_k^i; the authors' code groups C the same way (``reshape(V, mu, K)``
+of their (mu V, K) matrix, which is our C transposed).
+
+- :func:`support_weights`, Eq. 5: Lambda from normalised geodesic distances.
+- :func:`centres`, Eq. 6: c_k, the vertex where component k is largest.
+- :func:`omega`, Eq. 4: the geodesically weighted group sparsity of C.
+- :func:`z_penalty`, Eq. 7 as the authors ran it (a hinge), against the C/alpha,
+  alpha Z scaling ambiguity.
+
+Everything is differentiable where it should be (omega in C, z_penalty in Z) and
+has no NaN gradient anywhere: the group norm at an exactly zero C_k^i returns 0
+with gradient 0 (a subgradient), not sqrt's infinite slope.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .errors import MeshError
+
+
+def support_weights(d, d_min: float = 0.2, d_max: float = 0.4):
+    """Lambda of Eq. 5, elementwise: 0 below d_min, 1 above d_max, linear in between.
+
+    d: normalised geodesic distances, any shape (typically the (V, V) matrix of
+    :func:`meshae.geodesic.distances`, giving the (V, V) Lambda matrix). ``inf`` (vertices
+    in different connected components) gives 1: fully penalised. Returns a float array of
+    d's shape. The paper's defaults d_min = 0.2, d_max = 0.4.
+    """
+    if not d_min < d_max:
+        raise ValueError(f"support_weights needs d_min < d_max, got {d_min}, {d_max}")
+    d = jnp.asarray(d)
+    return jnp.clip((d - d_min) / (d_max - d_min), 0.0, 1.0)
+
+
+def _split(C, n_verts: int):
+    """C (K, mu V) -> (K, V, mu): C_k^i = C[k].reshape(V, mu)[i]."""
+    C = jnp.asarray(C)
+    if C.ndim != 2 or n_verts <= 0 or C.shape[1] % n_verts:
+        raise MeshError(f"C must be (K, mu * V) with V = {n_verts}, got shape {C.shape}")
+    return C.reshape(C.shape[0], n_verts, C.shape[1] // n_verts)
+
+
+def _safe_norm(x, axis=-1):
+    """||x||_2 along ``axis``, with value 0 and gradient 0 (not NaN) where x is exactly 0."""
+    sq = jnp.sum(x * x, axis=axis)
+    nonzero = sq > 0
+    # the inner where keeps sqrt's derivative (1 / 2 sqrt(sq)) away from sq = 0, so the
+    # masked branch's gradient is 0 * finite rather than 0 * inf = NaN
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
+
+
+def component_norms(C, n_verts: int):
+    """||C_k^i||_2 for every component k and vertex i: (K, V). C: (K, mu V)."""
+    return _safe_norm(_split(C, n_verts))
+
+
+def centres(C, n_verts: int, mu: int):
+    """Eq. 6: c_k = argmax_i ||C_k^i||_2, the centre vertex of each component, (K,) int32.
+
+    C: (K, mu V). No gradient flows through the argmax (``stop_gradient``): the centre
+    is a discrete choice, recomputed from the current C at every training step as the
+    authors did (implementation notes, section 2).
+    """
+    split = _split(jax.lax.stop_gradient(C), n_verts)
+    if split.shape[2] != mu:
+        raise MeshError(f"C has shape {jnp.shape(C)}: that is mu = {split.shape[2]} for V = {n_verts}, not {mu}")
+    return jnp.argmax(jnp.sum(split * split, axis=-1), axis=1).astype(jnp.int32)
+
+
+def omega(C, lam):
+    """Eq. 4: Omega(C) = (1/K) sum_k sum_i Lambda_{i, c_k} ||C_k^i||_2.
+
+    C: (K, mu V); lam: the precomputed (V, V) Lambda matrix (:func:`support_weights`
+    of the normalised geodesic distances; symmetric, so its row c_k is Lambda_{., c_k}).
+    The centres c_k (Eq. 6) are taken from the current C; the Lambda row of component k
+    is the row of ``lam`` at c_k. Returns a scalar, differentiable in C (not through c_k).
+    """
+    lam = jnp.asarray(lam)
+    n_verts = lam.shape[0]
+    if lam.ndim != 2 or lam.shape[1] != n_verts:
+        raise MeshError(f"lam must be the (V, V) Lambda matrix, got shape {lam.shape}")
+    norms = component_norms(C, n_verts)                          # (K, V)
+    rows = lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)]  # (K, V): Lambda_{i, c_k}
+    return jnp.mean(jnp.sum(rows.astype(norms.dtype) * norms, axis=1))
+
+
+def z_penalty(Z, theta: float = 5.0):
+    """Eq. 7 as the authors ran it: V(Z) = (1/K) sum_k max(max_m |Z_mk| - theta, 0).
+
+    Z: (N, K), the latent codes z = C f of the N shapes (one row per shape, as the
+    encoder returns them; the paper writes the entry of shape m, component k as Z_km).
+    Returns a scalar, zero (with zero gradient) while every |Z_mk| <= theta (5 in the
+    paper).
+
+    Why the hinge: the term exists because C^T Z = (C^T / alpha)(alpha Z), so without it
+    the sparsity term Omega (linear in C's scale) is lowered for free by shrinking C and
+    growing Z. Only large Z needs penalising. The printed Eq. 7, (1/K) sum_k
+    (max_m |Z_mk| - theta), has no hinge: it would be a different objective whose gradient
+    always pushes max |Z| down, even far below theta (fighting the reconstruction term and
+    Omega's pull towards small C alike), and whose value goes negative (down to -theta) so
+    that theta would only shift the loss by a constant. The authors' released code computes
+    ``reduce_mean(maximum(reduce_max(abs(Z), 0) - theta, 0))``, the hinge used here.
+    """
+    Z = jnp.asarray(Z)
+    if Z.ndim != 2:
+        raise MeshError(f"Z must be (N shapes, K components), got shape {Z.shape}")
+    return jnp.mean(jnp.maximum(jnp.max(jnp.abs(Z), axis=0) - theta, 0.0))
