@@ -3,9 +3,10 @@
 _terminal = None
 
 
-def pytest_configure(config):
+def pytest_sessionstart(session):
+    # Looked up here, not in pytest_configure: this conftest can be configured before the terminal plugin.
     global _terminal
-    _terminal = config.pluginmanager.get_plugin("terminalreporter")
+    _terminal = session.config.pluginmanager.get_plugin("terminalreporter")
 
 
 def pytest_runtest_logstart(nodeid, location):
