@@ -47,7 +47,7 @@ run: install
 	  $(PY) -m jupyter nbconvert --to notebook --execute --log-level=WARN \
 	    --ExecutePreprocessor.kernel_name=$(KERNEL) --ExecutePreprocessor.timeout=1800 \
 	    --output-dir $(BUILD) "$$nb"; \
-	  $(PY) -m jupyter nbconvert --to html --log-level=WARN --output-dir $(BUILD) "$(BUILD)/$$(basename $$nb)"; \
+	  $(PY) -m jupyter nbconvert --to html --log-level=ERROR --output-dir $(BUILD) "$(BUILD)/$$(basename $$nb)"; \
 	done
 	@echo "executed notebooks and HTML copies are in $(abspath $(BUILD))/"
 
