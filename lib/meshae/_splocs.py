@@ -1,0 +1,378 @@
+"""SPLOCS: sparse localized deformation components (Neumann, Varanasi, Wenger, Wacker, Magnor and Theobalt,
+"Sparse Localized Deformation Components", SIGGRAPH Asia 2013), the linear baseline of Tan et al. (Sec. 6).
+
+The animation's displacements from a rest shape, X (N frames, V vertices, 3), are factored as X ~ W C with
+weights W (N, K) and components C (K, V, 3) that are sparse and localized: each C_k is pushed to zero away
+from a centre vertex by a geodesically growing group-l1 penalty. The steps follow the authors' reference code
+(github.com/tneumann/splocs, ``splocs.py``; implementation notes, section 5); where this module departs from it,
+the docstring of :func:`splocs` says so and why.
+
+Objective (in the scaled units of the data, see :func:`splocs`)::
+
+    E(W, C) = 1/2 ||X - W C||_F^2 + sum_k sum_i Lambda_ik ||C_k^i||_2,
+    Lambda_ik = lambda * phi(d(i, c_k)),    phi(d) = clip((d - d_min) / (d_max - d_min), 0, 1)
+
+(the paper's Eqs. 2-5; phi is the same ramp as Tan et al.'s Eq. 5), subject to the weight constraint
+W_mk >= 0, max_m W_mk = 1 for every component k (or max_m |W_mk| = 1 with ``nonnegative=False``).
+The 1/2 is the reference code's: its ADMM (x-update ``(W^T W + rho I) C = W^T X + rho (Z - U)``, shrink
+``1 - Lambda / (rho ||x||)``) minimises exactly this E in C, although it prints ||X - W C||^2 + Omega.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from . import geodesic
+from .errors import MeshError
+
+#: Squared norm (scaled units) below which a component counts as zero, as in the reference code: its weights
+#: are then left as they are (any weights are optimal for a zero component).
+ZERO_COMPONENT = 1e-8
+
+#: How :func:`splocs` moves the centres of the support maps between outer iterations.
+RECENTRE = ("safeguarded", "reference", "fixed")
+
+
+# --------------------------------------------------------------------------------------------------- pieces
+
+def support_penalty(d, d_min: float, d_max: float) -> np.ndarray:
+    """phi(d) = clip((d - d_min) / (d_max - d_min), 0, 1): 0 near the centre, 1 far away (Eq. 5); inf -> 1."""
+    return np.clip((np.asarray(d, np.float64) - d_min) / (d_max - d_min), 0.0, 1.0)
+
+
+def project_weights(w, nonnegative: bool = True) -> np.ndarray:
+    """Euclidean projection of weight columns onto the SPLOCS constraint set, column by column.
+
+    w: (N,) or (N, K). With ``nonnegative`` the set is {w >= 0, max_m w_m = 1}; otherwise {max_m |w_m| = 1}.
+    The projection clips every entry into [0, 1] (or [-1, 1]) and sets the largest entry (largest |entry|)
+    to 1 (to its sign): of the sets {w_j = 1, 0 <= w <= 1} whose union is the constraint set, the nearest
+    is the one of j = argmax, because (x - 1)^2 - dist(x, [0, 1])^2 does not increase with x.
+    (The reference code divides by the maximum instead, which is not a projection: see :func:`splocs`.)
+    """
+    w = np.asarray(w, np.float64)
+    flat = w.reshape(len(w), -1)
+    key = flat if nonnegative else np.abs(flat)
+    out = np.clip(flat, 0.0 if nonnegative else -1.0, 1.0)
+    top = np.argmax(key, axis=0)
+    cols = np.arange(flat.shape[1])
+    out[top, cols] = 1.0 if nonnegative else np.where(flat[top, cols] < 0, -1.0, 1.0)
+    return out.reshape(w.shape)
+
+
+def _reference_normalise(w: np.ndarray) -> np.ndarray:
+    """The reference code's ``project_weight``: clip below at 0, divide by the maximum (used at initialisation)."""
+    w = np.maximum(w, 0.0)
+    top = w.max()
+    return w / top if top > 0 else w
+
+
+def _group_norms(x) -> np.ndarray:
+    """||x_k^i||_2 over the last axis: (K, V, 3) -> (K, V)."""
+    return np.sqrt(np.einsum("kvc,kvc->kv", x, x))
+
+
+def prox_group_l1(x, lam, beta: float) -> np.ndarray:
+    """Proximal map of beta sum_ki lam_ki ||x_k^i||_2: x * max(0, 1 - beta lam / ||x||), per vertex group.
+
+    x: (K, V, 3); lam: (K, V). Groups with ||x|| = 0 stay 0.
+    """
+    norm = _group_norms(x)
+    # max(0, 1 - b / n) = max(0, n - b) / n, which stays finite (and 0) where n = 0
+    shrink = np.maximum(norm - beta * lam, 0.0) / np.maximum(norm, np.finfo(np.float64).tiny)
+    return x * shrink[..., None]
+
+
+def objective(X, W, C, lam) -> tuple[float, float]:
+    """(data, penalty) = (1/2 ||X - W C||_F^2, sum_ki lam_ki ||C_k^i||_2); X (N, V, 3), W (N, K), C (K, V, 3)."""
+    R = (X - np.tensordot(W, C, axes=(1, 0))).ravel()
+    return 0.5 * float(R @ R), float(np.sum(lam * _group_norms(C)))
+
+
+def update_weights(X, W, C, nonnegative: bool = True) -> np.ndarray:
+    """One sweep of block coordinate descent on the columns of W, each exactly minimised given the others.
+
+    Column k minimises ||X - W C||^2 = ||c_k||^2 ||w_k - opt_k||^2 + const over the constraint set, with
+    opt_k = w_k + R c_k / ||c_k||^2 (R the current residual), so the exact minimiser is
+    :func:`project_weights` (opt_k). Everything runs in the K-dimensional Gram form, R c_k =
+    (X C^T)_k - W (C C^T)_k, so a sweep costs O(N K^2) after one O(N K V) product.
+    Returns a new (N, K) array; columns of (near) zero components are left unchanged.
+    """
+    K = len(C)
+    Cf = C.reshape(K, -1)
+    gram = Cf @ Cf.T
+    XC = X.reshape(len(X), -1) @ Cf.T
+    W = np.array(W, dtype=np.float64)
+    for k in range(K):
+        if gram[k, k] <= ZERO_COMPONENT:
+            continue
+        opt = W[:, k] + (XC[:, k] - W @ gram[:, k]) / gram[k, k]
+        W[:, k] = project_weights(opt, nonnegative)
+    return W
+
+
+def update_components(X, W, C, lam, U, rho: float, n_iter: int):
+    """ADMM on min_C 1/2 ||X - W C||^2 + sum lam ||C_k^i|| for fixed W (the reference code's splitting).
+
+    x-update: (W^T W + rho I) C = W^T X + rho (Z - U), one Cholesky factor shared by all 3V right-hand sides
+    (applied as the K x K inverse formed from it once per call: one matrix product per iteration; the matrix
+    is well conditioned, its eigenvalues lie in [rho, rho + ||W||^2]);
+    z-update: Z = prox(C + U) with shrink max(0, 1 - lam / (rho ||.||)) (:func:`prox_group_l1`);
+    u-update: U += C - Z. Starts from Z = C and the given scaled dual U (carried over between outer
+    iterations, as the reference does). Returns (Z, U): Z, the sparse iterate, is the new C.
+    """
+    K = len(C)
+    shape = C.shape
+    inverse = cho_solve(cho_factor(W.T @ W + rho * np.eye(K)), np.eye(K))
+    WtX = W.T @ X.reshape(len(X), -1)
+    Z = C.copy()
+    for _ in range(n_iter):
+        Cx = (inverse @ (WtX + rho * (Z - U).reshape(K, -1))).reshape(shape)
+        Z = prox_group_l1(Cx + U, lam, 1.0 / rho)
+        U = U + Cx - Z
+    return Z, U
+
+
+# --------------------------------------------------------------------------------------------------- checks
+
+def _check_inputs(X, rest, faces, n_components):
+    X = np.asarray(X, np.float64)
+    if X.ndim != 3 or X.shape[2] != 3 or len(X) < 1:
+        raise MeshError(f"splocs: frames must be (N, V, 3) with N >= 1, got shape {X.shape}")
+    if not np.isfinite(X).all():
+        raise MeshError("splocs: the frames contain NaN or inf")
+    rest = X[0] if rest is None else np.asarray(rest, np.float64)
+    if rest.shape != X.shape[1:]:
+        raise MeshError(f"splocs: rest must be (V, 3) = {X.shape[1:]}, got shape {rest.shape}")
+    if not np.isfinite(rest).all():
+        raise MeshError("splocs: the rest shape contains NaN or inf")
+    V = X.shape[1]
+    if isinstance(n_components, bool) or not isinstance(n_components, (int, np.integer)):
+        raise ValueError(f"splocs: n_components must be an integer, got {n_components!r}")
+    if not 1 <= n_components <= V:
+        raise ValueError(f"splocs: n_components must be between 1 and the vertex count {V}, got {n_components}")
+    return X, rest, np.asarray(faces)
+
+
+def _unit_cube_scale(rest: np.ndarray) -> float:
+    """Largest side of the rest shape's bounding box: dividing by it fits the mesh into the unit cube."""
+    side = float(np.max(rest.max(axis=0) - rest.min(axis=0)))
+    if side <= 0:
+        raise MeshError("splocs: the rest shape has zero extent, so its geodesic distances cannot be normalised")
+    return side
+
+
+# --------------------------------------------------------------------------------------------------- method
+
+def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max: float = 0.7,
+           sparsity: float = 2.0, rho: float = 10.0, n_iter: int = 10, n_admm: int = 10,
+           nonnegative: bool = True, recentre: str = "safeguarded", seed=None, progress: bool = False) -> dict:
+    """Sparse localized deformation components of an animation (Neumann et al. 2013), reference defaults.
+
+    Parameters
+    ----------
+    X : (N, V, 3) vertex positions of the N training shapes (any units).
+    rest : (V, 3) rest shape, or None for the first frame (the reference code's ``rest_shape = "first"``).
+    faces : (F, 3) triangles of the rest mesh (geodesic distances are computed on it).
+    n_components : K, 1 <= K <= V (ValueError otherwise).
+    d_min, d_max : support distances of the ramp phi (Eq. 5 of Tan et al.; Neumann's Sec. 3.3), on geodesic
+        distances of the rest mesh divided by the largest side of its bounding box (the reference normalises
+        the animation into a unit cube before it starts; we scale the distances instead, which is the same
+        for the ramp and leaves the data in its own units).
+    sparsity : lambda, the weight of the group-l1 penalty.
+    rho : ADMM penalty parameter.
+    n_iter, n_admm : outer iterations and ADMM iterations per outer iteration.
+    nonnegative : weight constraint {W >= 0, max_m W_mk = 1} (the reference's) or {max_m |W_mk| = 1}.
+    recentre : how centres move between outer iterations (step 3b): ``"safeguarded"`` (default) moves a centre
+        to the argmax of ||C_k^i|| only where that does not raise the component's penalty; ``"reference"``
+        always moves it, as the reference code does (the objective can then rise at a move); ``"fixed"``
+        keeps the centres chosen at initialisation.
+    seed : unused (the method is deterministic); accepted so every baseline has the same signature.
+    progress : print the objective after every outer iteration.
+
+    Algorithm (and where it departs from the reference code)
+    ---------------------------------------------------------
+    1. Data: D = X - rest, scaled by s = 1 / std(D) (the standard deviation over all entries, numpy's
+       ``np.std``, as the reference). Everything below works on s D; components are returned unscaled.
+    2. Initialisation, greedy, K times (as the reference): the vertex with the largest residual norm summed
+       over frames; the rank-1 SVD of its (N, 3) trajectory gives w = sigma_1 u_1; w and -w are clipped at 0 and
+       divided by their maximum, and the one with the larger norm kept (signed weights: w divided by its entry
+       of largest magnitude); the component is the least-squares fit
+       w^T R / w^T w restricted by 1 - phi (the support map around the vertex, geodesics from
+       :func:`meshae.geodesic.from_sources`); the residual is updated.
+    3. Outer iterations, each (a) W step: one sweep of block coordinate descent, every column the exact
+       minimiser over the constraint set (:func:`update_weights`). Departure: the reference divides the
+       clipped optimum by its maximum, which is not a minimiser and can raise E; we use the exact projection
+       (:func:`project_weights`), so this step never raises E. (b) Support maps: each centre is moved to the
+       vertex where ||C_k^i|| is largest (the reference, and Tan et al.'s Eq. 6). Departure: a move is kept
+       only where it does not raise that component's penalty, so the tracked objective is one function of
+       (W, C, centres) that every step decreases. (c) C step: ``n_admm`` ADMM iterations
+       (:func:`update_components`), C = Z as in the reference. Safeguard (a departure): ADMM stopped after a
+       few iterations is not monotone, so where E(W, Z) > E(W, C) the previous C is kept (the dual U is kept
+       either way and the next ADMM run continues from it).
+
+    Returns
+    -------
+    dict with
+      ``components`` (K, V, 3) in the units of X (displacements from ``rest``), ``weights`` (N, K),
+      ``rest`` (V, 3), ``scale`` (s, the factor the data were multiplied by), ``centres`` (K,) vertex ids,
+      ``support`` (K, V) the penalty maps phi around the centres (Lambda = sparsity * support),
+      ``objective`` (n_iter + 1,) E after initialisation and after every outer iteration (scaled units),
+      ``data_term`` and ``penalty_term`` (n_iter + 1,) its two parts, ``rejected`` (n_iter,) bools: the ADMM
+      result was rejected by the safeguard, ``centre_moves_rejected`` (n_iter,) counts, ``timings`` (dict of
+      seconds: geodesics, init, weights, admm, total) and ``params``.
+    """
+    t_start = time.perf_counter()
+    X, rest, faces = _check_inputs(X, rest, faces, n_components)
+    if not 0 <= d_min < d_max:
+        raise ValueError(f"splocs: need 0 <= d_min < d_max, got {d_min}, {d_max}")
+    if recentre not in RECENTRE:
+        raise ValueError(f"splocs: recentre must be one of {RECENTRE}, got {recentre!r}")
+    for name, value in (("sparsity", sparsity), ("rho", rho)):
+        if not value >= 0 or (name == "rho" and value == 0):
+            raise ValueError(f"splocs: {name} must be {'positive' if name == 'rho' else '>= 0'}, got {value}")
+    K = int(n_components)
+    D = X - rest[None]
+    spread = float(np.std(D))
+    if spread == 0:
+        raise MeshError("splocs: every frame equals the rest shape; there is no deformation to decompose")
+    scale = 1.0 / spread
+    D = D * scale
+    timings = {"geodesics": 0.0, "init": 0.0, "weights": 0.0, "admm": 0.0}
+    unit = _unit_cube_scale(rest)
+    cache: dict[int, np.ndarray] = {}
+
+    def support_maps(centres) -> np.ndarray:
+        new = sorted({int(c) for c in centres} - cache.keys())
+        if new:
+            t = time.perf_counter()
+            for c, d in zip(new, geodesic.from_sources(rest, faces, new)):
+                cache[c] = support_penalty(d / unit, d_min, d_max)
+            timings["geodesics"] += time.perf_counter() - t
+        return np.stack([cache[int(c)] for c in centres])
+
+    # 2. greedy initialisation
+    t = time.perf_counter()
+    N, V, _ = D.shape
+    R = D.copy()
+    W = np.zeros((N, K))
+    C = np.zeros((K, V, 3))
+    centres = np.zeros(K, np.int64)
+    for k in range(K):
+        idx = int(np.argmax(np.einsum("nvc,nvc->v", R, R)))
+        u, sigma, _ = np.linalg.svd(R[:, idx, :], full_matrices=False)
+        w = sigma[0] * u[:, 0]
+        if nonnegative:   # the reference: keep the sign whose clipped, max-normalised weights are larger
+            w_pos, w_neg = _reference_normalise(w), _reference_normalise(-w)
+            w = w_pos if np.linalg.norm(w_pos) > np.linalg.norm(w_neg) else w_neg
+        elif w.any():     # signed weights: divide by the entry of largest |w|, so max |w| = 1
+            w = w / w[np.argmax(np.abs(w))]
+        inside = 1.0 - support_maps([idx])[0]
+        ww = float(w @ w)
+        c = np.tensordot(w, R, axes=(0, 0)) * inside[:, None] / ww if ww > 0 else np.zeros((V, 3))
+        W[:, k], C[k], centres[k] = w, c, idx
+        R -= w[:, None, None] * c[None]
+    timings["init"] = time.perf_counter() - t - timings["geodesics"]
+
+    support = support_maps(centres)
+    lam = sparsity * support
+    data, pen = objective(D, W, C, lam)
+    data_hist, pen_hist = [data], [pen]
+    rejected, moves_rejected = [], []
+    U = np.zeros_like(C)
+    for it in range(n_iter):
+        t = time.perf_counter()
+        W = update_weights(D, W, C, nonnegative)
+        timings["weights"] += time.perf_counter() - t
+
+        # (b) move the centres to the argmax of ||C_k^i|| where that does not raise the penalty
+        norms = _group_norms(C)
+        candidates = np.argmax(norms, axis=1)
+        moved = (candidates != centres) & (norms.max(axis=1) > 0) & (recentre != "fixed")
+        n_refused = 0
+        if moved.any():
+            new_support = support_maps(candidates[moved])
+            old_pen = np.sum(support[moved] * norms[moved], axis=1)
+            new_pen = np.sum(new_support * norms[moved], axis=1)
+            keep = (new_pen <= old_pen) | (recentre == "reference")
+            rows = np.flatnonzero(moved)[keep]
+            centres[rows] = candidates[rows]
+            support[rows] = new_support[keep]
+            n_refused = int((~keep).sum())
+        moves_rejected.append(n_refused)
+        lam = sparsity * support
+
+        t = time.perf_counter()
+        before = sum(objective(D, W, C, lam))
+        Z, U = update_components(D, W, C, lam, U, rho, n_admm)
+        data, pen = objective(D, W, Z, lam)
+        if data + pen <= before:
+            C = Z
+            rejected.append(False)
+        else:
+            data, pen = objective(D, W, C, lam)
+            rejected.append(True)
+        timings["admm"] += time.perf_counter() - t
+        data_hist.append(data)
+        pen_hist.append(pen)
+        if progress:
+            print(f"splocs iteration {it + 1:3d}: E = {data + pen:.6f} (data {data:.6f}, penalty {pen:.6f})"
+                  + (" [ADMM step rejected]" if rejected[-1] else ""))
+    timings["total"] = time.perf_counter() - t_start
+    data_hist, pen_hist = np.array(data_hist), np.array(pen_hist)
+    return {
+        "components": C / scale,
+        "weights": W,
+        "rest": rest.copy(),
+        "scale": scale,
+        "centres": centres,
+        "support": support,
+        "objective": data_hist + pen_hist,
+        "data_term": data_hist,
+        "penalty_term": pen_hist,
+        "rejected": np.array(rejected, bool),
+        "centre_moves_rejected": np.array(moves_rejected, np.int64),
+        "timings": timings,
+        "params": {"n_components": K, "d_min": d_min, "d_max": d_max, "sparsity": sparsity, "rho": rho,
+                   "n_iter": n_iter, "n_admm": n_admm, "nonnegative": nonnegative,
+                   "recentre": recentre},
+    }
+
+
+def _check_frames(model: dict, X, where: str) -> np.ndarray:
+    X = np.asarray(X, np.float64)
+    if X.ndim == 2:
+        X = X[None]
+    V = model["components"].shape[1]
+    if X.ndim != 3 or X.shape[1:] != (V, 3):
+        raise MeshError(f"{where}: frames must be (N, {V}, 3), got shape {X.shape}")
+    if not np.isfinite(X).all():
+        raise MeshError(f"{where}: the frames contain NaN or inf")
+    return X
+
+
+def splocs_weights(model: dict, X) -> np.ndarray:
+    """Unconstrained least-squares weights of frames X (N, V, 3) on the components of ``model``: (N, K).
+
+    argmin_W ||(X - rest) - W C||_F (minimum-norm where components are zero or dependent), the "least-squares
+    weights for the linear methods" used to reconstruct unseen shapes; the training constraint is not imposed.
+    """
+    X = _check_frames(model, X, "splocs_weights")
+    C = model["components"].reshape(len(model["components"]), -1)
+    D = (X - model["rest"][None]).reshape(len(X), -1)
+    return np.linalg.lstsq(C.T, D.T, rcond=None)[0].T
+
+
+def splocs_combine(model: dict, W) -> np.ndarray:
+    """Shapes rest + W C for weights W (N, K): (N, V, 3) in the units of the training data."""
+    W = np.atleast_2d(np.asarray(W, np.float64))
+    if W.ndim != 2 or W.shape[1] != len(model["components"]):
+        raise MeshError(f"splocs_combine: weights must be (N, {len(model['components'])}), got shape {W.shape}")
+    return model["rest"][None] + np.tensordot(W, model["components"], axes=(1, 0))
+
+
+def splocs_project(model: dict, X) -> np.ndarray:
+    """Reconstruct frames X (N, V, 3) from the components with least-squares weights (:func:`splocs_weights`)."""
+    return splocs_combine(model, splocs_weights(model, X))
