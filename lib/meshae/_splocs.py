@@ -201,7 +201,7 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
        divided by their maximum, and the one with the larger norm kept (signed weights: w divided by its entry
        of largest magnitude); the component is the least-squares fit
        w^T R / w^T w restricted by 1 - phi (the support map around the vertex, geodesics from
-       :func:`meshae.geodesic.from_sources`); the residual is updated.
+       :func:`meshae.geodesic.source_distances`); the residual is updated.
     3. Outer iterations, each (a) W step: one sweep of block coordinate descent, every column the exact
        minimiser over the constraint set (:func:`update_weights`). Departure: the reference divides the
        clipped optimum by its maximum, which is not a minimiser and can raise E; we use the exact projection
@@ -243,12 +243,15 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
     timings = {"geodesics": 0.0, "init": 0.0, "weights": 0.0, "admm": 0.0}
     unit = _unit_cube_scale(rest)
     cache: dict[int, np.ndarray] = {}
+    t = time.perf_counter()
+    distances_from = geodesic.source_distances(rest, faces)   # factor once; centres arrive one by one
+    timings["geodesics"] += time.perf_counter() - t
 
     def support_maps(centres) -> np.ndarray:
         new = sorted({int(c) for c in centres} - cache.keys())
         if new:
             t = time.perf_counter()
-            for c, d in zip(new, geodesic.from_sources(rest, faces, new)):
+            for c, d in zip(new, distances_from(new)):
                 cache[c] = support_penalty(d / unit, d_min, d_max)
             timings["geodesics"] += time.perf_counter() - t
         return np.stack([cache[int(c)] for c in centres])

@@ -92,29 +92,44 @@ def _solve(data, source: int, where: str) -> np.ndarray:
     return d
 
 
+def source_distances(verts, faces, *, t: float | None = None):
+    """A function ``sources -> (S, V)`` distances that reuses one heat-method factorisation.
+
+    The precomputation (two sparse factorisations per connected component) is the expensive part of
+    the heat method; a caller that asks for distances from a few sources at a time (SPLOCS picks its
+    centres one by one) keeps this function and pays for the factorisation once. The returned function
+    behaves exactly like :func:`from_sources` on this mesh.
+    """
+    verts, faces = _check_mesh(verts, faces, "geodesic.source_distances")
+    components = [(ids, _solver(v, f, t, "geodesic.source_distances"))
+                  for ids, v, f in _component_meshes(verts, faces)]
+    n_verts = len(verts)
+
+    def distances_from(sources) -> np.ndarray:
+        sources = np.atleast_1d(np.asarray(sources, np.int64))
+        if len(sources) and (sources.min() < 0 or sources.max() >= n_verts):
+            raise MeshError(f"geodesic.from_sources: source vertices must be in 0..{n_verts - 1}")
+        out = np.full((len(sources), n_verts), np.inf)
+        out[np.arange(len(sources)), sources] = 0.0
+        for ids, data in components:
+            where = np.flatnonzero(np.isin(sources, ids))
+            local = np.searchsorted(ids, sources[where])
+            for row, s in zip(where, local):
+                out[row, ids] = _solve(data, int(s), "geodesic.from_sources")
+        return out
+
+    return distances_from
+
+
 def from_sources(verts, faces, sources, *, t: float | None = None) -> np.ndarray:
     """Heat-method geodesic distances from each source vertex to every vertex, in the mesh's units.
 
     verts (V, 3), faces (F, 3), sources (S,) vertex indices. Returns (S, V) float64, not
     symmetrised or normalised; ``inf`` where a vertex lies in another connected component
     than the source. ``t`` is the heat method's time step (default: libigl's, the mean edge
-    length squared).
+    length squared). For repeated calls on one mesh, keep :func:`source_distances` instead.
     """
-    verts, faces = _check_mesh(verts, faces, "geodesic.from_sources")
-    sources = np.atleast_1d(np.asarray(sources, np.int64))
-    if len(sources) and (sources.min() < 0 or sources.max() >= len(verts)):
-        raise MeshError(f"geodesic.from_sources: source vertices must be in 0..{len(verts) - 1}")
-    out = np.full((len(sources), len(verts)), np.inf)
-    out[np.arange(len(sources)), sources] = 0.0
-    for ids, v, f in _component_meshes(verts, faces):
-        where = np.flatnonzero(np.isin(sources, ids))
-        if not len(where):
-            continue
-        data = _solver(v, f, t, "geodesic.from_sources")
-        local = np.searchsorted(ids, sources[where])
-        for row, s in zip(where, local):
-            out[row, ids] = _solve(data, int(s), "geodesic.from_sources")
-    return out
+    return source_distances(verts, faces, t=t)(sources)
 
 
 def _symmetrise_in_place(d: np.ndarray) -> None:
