@@ -72,6 +72,7 @@ def test_sequence_rejects_bad_input_clearly(change, message):
 def test_fast_mode_is_read_at_call_time(monkeypatch):
     monkeypatch.delenv("MESHAE_FAST", raising=False)
     assert not config.fast_mode() and config.train_steps() == config.FULL_TRAIN_STEPS
+    assert config.FAST_TRAIN_STEPS <= config.FULL_TRAIN_STEPS
     full = config.dataset_size("articulated")
     monkeypatch.setenv("MESHAE_FAST", "1")
     assert config.fast_mode() and config.train_steps() == config.FAST_TRAIN_STEPS

@@ -7,6 +7,7 @@ here fails when a change breaks one of them.
 from __future__ import annotations
 
 import ast
+import importlib
 import json
 import re
 import tomllib
@@ -124,12 +125,16 @@ def test_notebook_takes_sizes_from_meshae_config(path):
 # --- 6. one source of truth for code ------------------------------------------------------------
 
 def _library_names() -> set[str]:
-    """Public function and class names defined anywhere in lib/meshae."""
+    """Public functions and classes reachable as ``meshae.<module>.<name>`` (private modules' names count
+    only where a public module re-exports them)."""
     names = set()
-    for path in LIB.rglob("*.py"):
-        for node in ast.parse(path.read_text()).body:
-            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
-                names.add(node.name)
+    for path in LIB.glob("*.py"):
+        if path.stem.startswith("_"):
+            continue
+        module = importlib.import_module(f"meshae.{path.stem}")
+        names |= {name for name, value in vars(module).items()
+                  if not name.startswith("_") and callable(value)
+                  and getattr(value, "__module__", "").startswith("meshae")}
     return names
 
 

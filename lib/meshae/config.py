@@ -1,7 +1,7 @@
 """Sizes of everything the course runs, and the one switch that shrinks them.
 
-``MESHAE_FAST=1`` (set by ``make test`` and CI) selects small meshes, few frames
-and few training steps so that every notebook executes in seconds; without it a
+``MESHAE_FAST=1`` (set by ``make test`` and CI) selects small meshes and few
+frames so that every notebook executes in seconds; without it a
 reader gets sizes near the paper's datasets (2-5k vertices, 50-150 frames,
 2000 training steps). This module is the only place that reads the switch:
 notebooks and generators ask :func:`dataset_size` and :func:`train_steps`
@@ -29,9 +29,11 @@ FAST_SIZES = {
     "bumps": {"n_verts": 600, "n_frames": 20},
 }
 
-#: Training steps of the autoencoder (the authors ran 2000, full batch).
+#: Training steps of the autoencoder (the authors ran 2000, full batch). Fast mode keeps all 2000: at
+#: 150 or 600 steps the autoencoder had not yet beaten even the mean training shape on held-out frames
+#: (notebook 06 measures it), and at fast sizes 2000 steps take well under a minute.
 FULL_TRAIN_STEPS = 2000
-FAST_TRAIN_STEPS = 150
+FAST_TRAIN_STEPS = 2000
 
 
 def fast_mode() -> bool:

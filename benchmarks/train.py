@@ -1,0 +1,168 @@
+"""How fast the autoencoder trains: one step against this machine's floating-point floor, and whole fits.
+
+Run: ``.venv/bin/python benchmarks/train.py [--n-verts 2200] [--n-frames 70] [--components 50]
+[--repeats 20] [--fit-steps 2000] [--big-verts 10000] [--big-steps 200] [--skip-fits]``
+
+1. At the size of the paper's SCAPE set (data_gen's articulated body at ~2.2k vertices, 70 shapes, K = 50, one
+   conv layer, full batch), the median wall time of one jit-compiled training step (Eq. 8's value and
+   gradient, and the Adam update; ``block_until_ready``, after warm-up).
+2. The step's floating-point operations, from XLA's cost analysis of the compiled step
+   (``jax.jit(step).lower(...).compile().cost_analysis()["flops"]``) and analytically: the tied fully
+   connected layer dominates, z = C f and f_hat = C^T z forward and two products each backward,
+   12 B K mu V flops.
+3. This machine's float32 matrix-product rate (2048^3, the same run) and the floor = flops / rate; the
+   ratio step time / floor (goal: within 3x).
+4. Whole ``meshae.fit`` calls (features, geodesics, operator, training; progress bar off) at that size with
+   ``--fit-steps`` steps and at ``--big-verts`` vertices with ``--big-steps`` steps, each in a fresh
+   subprocess so that its peak resident memory (``ru_maxrss``) is its own; the time split by phase
+   (``Model.timings``).
+
+Measured on the 2-core CPU machine, 2026-12-12 08:54 UTC (other jobs shared it; step times moved between 35 and
+70 ms across runs, the matmul rate between 125 and 262 GFLOP/s):
+
+  one step, V = 2200, 70 shapes, K = 50:  41.5 ms; XLA cost analysis 1119 MFLOP (analytic C/C^T part 832);
+  matmul 244 GFLOP/s -> floor 4.6 ms; step / floor 9.0x (goal 3x: not met); 2000 steps ~83 s
+
+       V    N   K  steps   fit s  features  geodesic  compile  training  ms/step  peak RSS MB
+    2200   70  50   2000    97.1       0.7       0.7      2.3      93.4     46.7          684
+   10000   70  50    200    89.7       4.6      16.1      4.6      64.3    323.2         2056
+
+Where a step's time goes (jax.profiler trace, V = 2200): the six products with C (forward z = C f and
+C^T-side decode, two each backward) ~10 ms together, because (70 x 19800) x (19800 x 50) products run at
+~80 GFLOP/s, a third of the square 2048^3 rate; the gradient of C's 1-ring mean term (meshae.conv's custom
+backward, fused by XLA with the transposition back to (K, V, 9) and the other contributions to dC) ~8 ms
+(75 ms at V = 10,000: strided reads, which is why the step grows 7x for 4.5x the vertices); the first
+layer's (B V, 18) x (18, 9) product ~6 ms (YNNPACK is slow on this skinny shape); the rest elementwise passes
+of 1-2 ms each. Compiling the update together with the gradient made the step 1.9x slower (model.make_step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+MU = 9
+
+
+def median_s(fn, *args, repeats: int) -> float:
+    for _ in range(3):
+        jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def matmul_flops_per_s(repeats: int) -> float:
+    a = jax.random.normal(jax.random.PRNGKey(0), (2048, 2048), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (2048, 2048), jnp.float32)
+    seconds = median_s(jax.jit(lambda a, b: a @ b), a, b, repeats=repeats)
+    return 2 * 2048**3 / seconds
+
+
+def _flops(compiled) -> float:
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    return float(cost.get("flops", np.nan))
+
+
+def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int) -> dict:
+    import data_gen
+    from meshae import acap, conv, geodesic, sparsity
+    from meshae import model as mm
+
+    seq = data_gen.articulated(n_verts=n_verts, n_frames=n_frames, seed=0)
+    feats = acap.features(seq.rest, seq.frames, seq.faces)
+    X = jnp.asarray(acap.FeatureScaler().fit(feats).transform(feats), jnp.float32)
+    lam = jnp.asarray(sparsity.support_weights(geodesic.distances(seq.rest, seq.faces)), jnp.float32)
+    op = conv.neighbour_mean_operator(seq.faces, seq.n_verts)
+    XX = mm.stacked_input(op, X)
+    optimizer = optax.adam(1e-3)
+    params = mm.init_params(jax.random.PRNGKey(0), seq.n_verts, n_components, 1)
+    opt_state = optimizer.init(params)
+    step = mm.make_step(optimizer, {"lambda1": 0.5, "lambda2": 0.5, "theta": 5.0})
+    args = (params, opt_state, op, lam, X, XX)
+    grads = step.grad(params, op, lam, X, XX, step.hyper)[1]
+    flops = sum(_flops(fn.lower(*a).compile()) for fn, a in
+                [(step.grad, (params, op, lam, X, XX, step.hyper)), (step.update, (grads, opt_state, params))])
+    seconds = median_s(step, *args, repeats=repeats)
+    B, V, K = n_frames, seq.n_verts, n_components
+    return {"V": V, "B": B, "K": K, "step_s": seconds, "xla_flops": flops,
+            "analytic_fc_flops": 12.0 * B * K * MU * V}
+
+
+def fit_run(n_verts: int, n_frames: int, n_components: int, steps: int) -> dict:
+    """One whole meshae.fit, timed; run in a subprocess (see main) so ru_maxrss is this fit's peak."""
+    import data_gen
+    from meshae import model as mm
+
+    seq = data_gen.articulated(n_verts=n_verts, n_frames=n_frames, seed=0)
+    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.perf_counter()
+    model = mm.fit(seq, n_components=n_components, steps=steps, progress=False)
+    seconds = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"V": seq.n_verts, "N": seq.n_frames, "K": n_components, "steps": steps, "fit_s": seconds,
+            "peak_rss_mb": peak / 1024, "rss_before_fit_mb": base_rss / 1024,
+            "final_loss": float(model.history["total"][-1]), **{f"t_{k}": v for k, v in model.timings.items()}}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-verts", type=int, default=2200)
+    parser.add_argument("--n-frames", type=int, default=70)
+    parser.add_argument("--components", type=int, default=50)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--fit-steps", type=int, default=2000)
+    parser.add_argument("--big-verts", type=int, default=10000)
+    parser.add_argument("--big-steps", type=int, default=200)
+    parser.add_argument("--skip-fits", action="store_true")
+    parser.add_argument("--fit-json", nargs=4, type=int, metavar=("V", "N", "K", "STEPS"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.fit_json:
+        print(json.dumps(fit_run(*args.fit_json)))
+        return
+
+    print(f"jax {jax.__version__}, devices {jax.devices()}")
+    rate = matmul_flops_per_s(max(5, args.repeats // 2))
+    s = step_benchmark(args.n_verts, args.n_frames, args.components, args.repeats)
+    rate_after = matmul_flops_per_s(max(5, args.repeats // 2))
+    rate = max(rate, rate_after)
+    flops = s["xla_flops"] if np.isfinite(s["xla_flops"]) else s["analytic_fc_flops"]
+    floor = flops / rate
+    print(f"\nOne training step, articulated body V = {s['V']}, {s['B']} shapes, K = {s['K']}, one conv layer:")
+    print(f"  step time (median of {args.repeats})       {1e3 * s['step_s']:9.2f} ms")
+    print(f"  flops, XLA cost analysis             {s['xla_flops'] / 1e6:9.1f} MFLOP")
+    print(f"  flops, analytic (C and C^T only)     {s['analytic_fc_flops'] / 1e6:9.1f} MFLOP")
+    print(f"  float32 matmul rate (2048^3)         {rate / 1e9:9.1f} GFLOP/s (best of before/after)")
+    print(f"  floor = flops / rate                 {1e3 * floor:9.2f} ms")
+    print(f"  step / floor                         {s['step_s'] / floor:9.2f} x")
+    print(f"  => {args.fit_steps} steps: {args.fit_steps * s['step_s']:.1f} s of training")
+    if args.skip_fits:
+        return
+    print("\nWhole meshae.fit (features, geodesics, training), each in a fresh process:")
+    print(f"  {'V':>6s} {'N':>4s} {'K':>3s} {'steps':>6s} {'fit s':>8s} {'features':>9s} {'geodesic':>9s} "
+          f"{'compile':>8s} {'training':>9s} {'ms/step':>8s} {'peak RSS MB':>12s} {'final loss':>11s}")
+    for v, steps in [(args.n_verts, args.fit_steps), (args.big_verts, args.big_steps)]:
+        out = subprocess.run([sys.executable, __file__, "--fit-json", str(v), str(args.n_frames),
+                              str(args.components), str(steps)], capture_output=True, text=True, check=True)
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        per_step = 1e3 * r["t_training"] / max(1, r["steps"] - 1)
+        print(f"  {r['V']:6d} {r['N']:4d} {r['K']:3d} {r['steps']:6d} {r['fit_s']:8.1f} {r['t_features']:9.1f} "
+              f"{r['t_geodesics']:9.1f} {r['t_compile']:8.1f} {r['t_training']:9.1f} {per_step:8.1f} "
+              f"{r['peak_rss_mb']:12.0f} {r['final_loss']:11.4g}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""Linear baselines the autoencoder is compared with (Sec. 6).
+
+:class:`PCA`: principal components of the training shapes, either of their vertex positions (the linear
+model SPLOCS and Bernard et al. sparsify) or of their ACAP features (a linear basis in the autoencoder's own
+feature space, reconstructed through :func:`meshae.acap.reconstruct`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import acap
+from .errors import MeshError
+
+SPACES = ("positions", "acap")
+
+
+@dataclass(eq=False)
+class PCA:
+    """Principal component analysis of training shapes, K components around the training mean.
+
+    ``PCA(space="positions")`` works on vertex positions (each shape a 3V vector); ``space="acap"`` on the
+    ACAP features (9V numbers per shape), scaled to [-0.95, 0.95] as the autoencoder sees them (``scaled=True``,
+    the default) or unscaled, and back to positions through the ACAP reconstruction.
+
+    After :meth:`fit`: ``mean`` (V, c) and ``components`` (K, V, c) (orthonormal rows as vectors of length
+    cV, c = 3 or 9; ordered by decreasing variance), ``singular_values`` (K,).
+    """
+
+    space: str = "positions"
+    scaled: bool = True
+    weights: str = acap.DEFAULT_WEIGHTS
+    mean: np.ndarray | None = field(default=None, repr=False)
+    components: np.ndarray | None = field(default=None, repr=False)
+    singular_values: np.ndarray | None = field(default=None, repr=False)
+    _cache: dict = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self):
+        if self.space not in SPACES:
+            raise ValueError(f"PCA space must be one of {SPACES}, got {self.space!r}")
+
+    @property
+    def n_components(self) -> int:
+        return 0 if self.components is None else len(self.components)
+
+    def fit(self, data, n_components: int, features=None) -> PCA:
+        """Fit K = ``n_components`` components to the shapes of ``data`` (as :func:`meshae.fit` takes it).
+
+        ``features``: precomputed unscaled ACAP features of the frames (``space="acap"`` only). Raises
+        ValueError when K < 1 or K exceeds the number of training shapes (at most N directions exist).
+        """
+        from .model import _as_sequence, _check_features
+
+        seq = _as_sequence(data)
+        if isinstance(n_components, bool) or not isinstance(n_components, (int, np.integer)) or n_components < 1:
+            raise ValueError(f"n_components must be an integer >= 1, got {n_components!r}")
+        if n_components > seq.n_frames:
+            raise ValueError(f"PCA cannot have {n_components} components from {seq.n_frames} training shapes "
+                             f"(at most {seq.n_frames})")
+        self._cache = {"rest": seq.rest, "faces": seq.faces}
+        if self.space == "positions":
+            Y = seq.frames
+        else:
+            feats = (acap.features(seq.rest, seq.frames, seq.faces, weights=self.weights) if features is None
+                     else features)
+            feats = _check_features(feats, seq.n_verts, "PCA.fit: training features")
+            if self.scaled:
+                self._cache["scaler"] = acap.FeatureScaler().fit(feats)
+                feats = self._cache["scaler"].transform(feats)
+            Y = feats
+        flat = Y.reshape(len(Y), -1)
+        mean = flat.mean(axis=0)
+        _, sigma, vt = np.linalg.svd(flat - mean, full_matrices=False)
+        self.mean = mean.reshape(Y.shape[1:])
+        self.components = vt[:n_components].reshape((n_components,) + Y.shape[1:])
+        self.singular_values = sigma[:n_components]
+        return self
+
+    def _check_fitted(self):
+        if self.components is None:
+            raise ValueError("PCA is not fitted: call fit(data, n_components) first")
+
+    def _to_space(self, frames) -> np.ndarray:
+        rest, faces = self._cache["rest"], self._cache["faces"]
+        frames = np.asarray(frames, np.float64)
+        if frames.ndim == 2:
+            frames = frames[None]
+        if frames.ndim != 3 or frames.shape[1:] != rest.shape:
+            raise MeshError(f"PCA: frames must be (N, {len(rest)}, 3) for the fitted mesh, got {frames.shape}")
+        acap.check_frames(frames, len(rest))
+        if self.space == "positions":
+            return frames
+        feats = acap.features(rest, frames, faces, weights=self.weights)
+        return self._cache["scaler"].transform(feats) if self.scaled else feats
+
+    def project(self, frames) -> np.ndarray:
+        """Least-squares weights W (N, K) of shapes (N, V, 3) on the components (orthonormal: a projection)."""
+        self._check_fitted()
+        Y = self._to_space(frames)
+        K = self.n_components
+        return (Y - self.mean).reshape(len(Y), -1) @ self.components.reshape(K, -1).T
+
+    def combine(self, W) -> np.ndarray:
+        """Shapes in the PCA's space (N, V, c) from weights W (N, K): mean + W components."""
+        self._check_fitted()
+        W = np.atleast_2d(np.asarray(W, np.float64))
+        return self.mean + np.tensordot(W, self.components, axes=1)
+
+    def reconstruct(self, frames) -> np.ndarray:
+        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
+        Y = self.combine(self.project(frames))
+        if self.space == "positions":
+            return Y
+        if "solver" not in self._cache:
+            self._cache["solver"] = acap.reconstruction_solver(self._cache["rest"], self._cache["faces"],
+                                                               self.weights)
+        feats = self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
+        return self._cache["solver"](feats)

@@ -1,0 +1,735 @@
+"""The mesh autoencoder of Sec. 4 (Tan et al. 2018): network, loss (Eq. 8), training, and the trained model.
+
+Network (Eqs. 1-3), on scaled ACAP features X (B, V, 9) of B shapes::
+
+    encoder  x_0 = X,  x_l = tanh(conv_l(x_{l-1}))   (Eq. 1; the last layer linear when there are >= 2)
+    f = x_L.reshape(B, mu V)                     (vertex-major: f[b, i mu + c] = x_L[b, i, c])
+    z = C f                                      (Eq. 2; C is (K, mu V), no bias, no activation)
+    f_hat = C^T z                                (Eq. 3)
+    decoder  y_L = f_hat.reshape(B, V, mu),  y_{l-1} = tanh(conv_transposed_l(y_l))   (every layer tanh)
+    X_hat = y_0
+
+with mu = 9 (every layer 9 -> 9 channels, as the authors ran it). The decoder's layers use the encoder's
+weights transposed (:func:`meshae.conv.conv_transposed`, default ``adjoint=False``: the same 1-ring mean, as
+in the authors' code) and a bias of their own.
+
+Loss (Eq. 8), with the authors' choices (implementation notes, section 2)::
+
+    L = (1/B) sum_m ||X_hat_m - X_m||^2 + lambda1 Omega(C) + lambda2 V(Z),    lambda1 = lambda2 = 0.5
+
+where the squared error sums over vertices and the 9 channels, Omega is Eq. 4 with the centres of Eq. 6
+recomputed from C at every step (:func:`meshae.sparsity.omega`, Lambda of Eq. 5 from the normalised heat
+geodesics), and V(Z) is the hinge the authors ran in place of the printed Eq. 7
+(:func:`meshae.sparsity.z_penalty`, theta = 5).
+
+Training (:func:`fit`): full-batch Adam (lr 1e-3), weights N(0, 0.02^2), biases 0, 2000 steps by default,
+one ``jax.jit``-compiled step; float32 on the device, features float64 outside. Checkpoints (optimizer state
+and step included) every ``checkpoint_every`` steps; resuming reproduces the uninterrupted run bitwise. A
+non-finite loss stops training with :class:`DivergenceError` naming the step.
+
+The result is a :class:`Model`: ``encode(frames) -> (N, K)``, ``decode(Z) -> (N, V, 3)`` positions (through the
+feature scaler and one cached :func:`meshae.acap.reconstruction_solver`), ``save``/``load`` as one ``.npz``.
+
+Departures from the authors' released code (none changes the model or the loss):
+
+- float32 training with float64 features outside; a train/test split is the caller's (:func:`split_every`,
+  :func:`split_random`; the released script trains on every shape).
+- Checkpoints hold the Adam state and the step, so a resumed run is bitwise the uninterrupted one; a
+  non-finite loss raises instead of saving a NaN model.
+- Training evaluates Eq. 8 in a cheaper order (:func:`training_terms`): the input's 1-ring mean once for the
+  whole training, and the first decoder layer applied to the K rows of C instead of the B decoded shapes.
+  Exact identities (linearity); only the speed changes.
+- ``batch_size`` allows mini-batches (each step draws its batch from ``(seed, step)``, so resuming still
+  reproduces); the default ``None`` is the authors' full batch.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import acap, conv, geodesic, sparsity
+from .errors import MeshError
+from .sequence import MeshSequence
+
+#: Channels per vertex of every convolution layer (the ACAP feature's 9; mu of Eq. 2 with the authors' layers).
+MU = 9
+#: Loss terms recorded per step in :attr:`Model.history` (and shown on the progress bar).
+LOSS_TERMS = ("total", "reconstruction", "omega", "z_penalty")
+#: File format tag stored in every model and checkpoint file.
+FORMAT = "meshae.Model/1"
+
+_CHECKPOINT_GLOB = "step_*.npz"
+
+
+class DivergenceError(RuntimeError):
+    """Training produced a non-finite loss or parameters; ``step`` is the 1-based step where it happened."""
+
+    def __init__(self, message: str, step: int):
+        super().__init__(message)
+        self.step = step
+
+
+# --- splits -------------------------------------------------------------------------------------------------
+
+def split_every(n: int, k: int, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) frame indices: every k-th frame from ``offset`` for training, the rest for testing.
+
+    The paper's split for Swing (Sec. 6): one shape of every ten for training. Both are sorted int64 arrays.
+    """
+    n, k, offset = int(n), int(k), int(offset)
+    if k < 1 or not 0 <= offset < max(n, 1) or n < 1:
+        raise ValueError(f"split_every needs n >= 1, k >= 1 and 0 <= offset < n; got n={n}, k={k}, offset={offset}")
+    train = np.arange(offset, n, k, dtype=np.int64)
+    return train, np.setdiff1d(np.arange(n, dtype=np.int64), train)
+
+
+def split_random(n: int, n_train: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) frame indices: ``n_train`` frames drawn without replacement (seeded), the rest for testing.
+
+    The paper's split for SCAPE (Sec. 6): 36 random poses of 71 for training. Both sorted int64 arrays.
+    """
+    n, n_train = int(n), int(n_train)
+    if not 0 < n_train <= n:
+        raise ValueError(f"split_random needs 0 < n_train <= n, got n_train={n_train}, n={n}")
+    train = np.sort(np.random.default_rng(seed).choice(n, size=n_train, replace=False)).astype(np.int64)
+    return train, np.setdiff1d(np.arange(n, dtype=np.int64), train)
+
+
+# --- the network (pure functions of a parameter pytree) ----------------------------------------------------
+
+def init_params(key, n_verts: int, n_components: int, layers: int = 1, std: float = 0.02) -> dict:
+    """Initial parameters, as the authors drew them: weights N(0, std^2) (std 0.02), biases zero, float32.
+
+    Returns ``{"conv": [layers x {"w_point", "w_neighbour": (9, 9), "b": (9,)}], "C": (K, 9 V),
+    "dec_b": [layers x (9,)]}``; ``dec_b[l]`` is the bias of the decoder layer tied to ``conv[l]``.
+    """
+    keys = jax.random.split(key, layers + 1)
+    return {
+        "conv": [conv.init_conv(k, MU, MU, std) for k in keys[:layers]],
+        "C": std * jax.random.normal(keys[-1], (n_components, MU * n_verts), jnp.float32),
+        "dec_b": [jnp.zeros((MU,), jnp.float32) for _ in range(layers)],
+    }
+
+
+def _channels(x, w):
+    """x w^T over the last axis (x (..., d_in), w (d_out, d_in)) as one 2-D product (faster on the CPU)."""
+    return (x.reshape(-1, x.shape[-1]) @ w.T).reshape(x.shape[:-1] + (w.shape[0],))
+
+
+def encode_scaled(params: dict, op: conv.NeighbourMeanOperator, X):
+    """Z = C f (Eq. 2) of scaled features X (B, V, 9): (B, K). The plain composition of Eq. 1 layers."""
+    layers = params["conv"]
+    x = X
+    for depth, p in enumerate(layers):
+        y = conv.conv(p, op, x)
+        x = y if _is_linear(depth, len(layers)) else jnp.tanh(y)
+    f = x.reshape(x.shape[0], -1)
+    return f @ params["C"].T
+
+
+def _is_linear(depth: int, layers: int) -> bool:
+    """The paper's rule: with two or more encoder layers, the last one has no activation."""
+    return layers >= 2 and depth == layers - 1
+
+
+def decode_scaled(params: dict, op: conv.NeighbourMeanOperator, Z):
+    """X_hat (B, V, 9) from latent codes Z (B, K): f_hat = C^T z (Eq. 3), then the tied layers in reverse, tanh."""
+    C = params["C"]
+    n_verts = C.shape[1] // MU
+    y = (Z @ C).reshape(Z.shape[0], n_verts, MU)
+    for p, b in reversed(list(zip(params["conv"], params["dec_b"]))):
+        y = jnp.tanh(conv.conv_transposed(p, op, y, b))
+    return y
+
+
+def loss_terms(params: dict, op, lam, X, *, lambda1: float = 0.5, lambda2: float = 0.5, theta: float = 5.0) -> dict:
+    """Every term of Eq. 8 for scaled features X (B, V, 9): a dict of scalars (keys :data:`LOSS_TERMS`).
+
+    reconstruction = (1/B) sum_m sum_{i, c} (X_hat - X)^2; omega = Eq. 4 with ``lam`` the (V, V) Lambda matrix;
+    z_penalty = the hinge of Eq. 7; total = reconstruction + lambda1 omega + lambda2 z_penalty. This is the
+    plain composition (:func:`encode_scaled`, :func:`decode_scaled`); training uses :func:`training_terms`,
+    the same numbers computed in a cheaper order.
+    """
+    Z = encode_scaled(params, op, X)
+    return _terms(params, lam, X, Z, decode_scaled(params, op, Z), lambda1, lambda2, theta)
+
+
+def _terms(params, lam, X, Z, X_hat, lambda1, lambda2, theta):
+    rec = jnp.sum(jnp.square(X_hat - X)) / X.shape[0]
+    om = sparsity.omega(params["C"], lam)
+    zp = sparsity.z_penalty(Z, theta)
+    return {"total": rec + lambda1 * om + lambda2 * zp, "reconstruction": rec, "omega": om, "z_penalty": zp}
+
+
+def stacked_input(op, X):
+    """[X, M X] (B, V, 18): the training features and their 1-ring means, fixed for the whole training."""
+    X = jnp.asarray(X)
+    return jnp.concatenate([X, conv.neighbour_mean(op, X)], axis=-1)
+
+
+def training_terms(params: dict, op, lam, X, XX, *, lambda1: float = 0.5, lambda2: float = 0.5,
+                   theta: float = 5.0) -> dict:
+    """:func:`loss_terms`, reordered for speed (the same values up to float32 rounding).
+
+    Two exact rewrites of Eqs. 1-3, each an instance of linearity:
+
+    - First encoder layer: the input X is data, so M X is computed once (``XX = stacked_input(op, X)``) and
+      Eq. 1 is one product ``[X, M X] [W_point, W_neighbour]^T + b``: no 1-ring mean, and no gradient
+      with respect to the input, at any step.
+    - First decoder layer: its linear part L (transposed weights, 1-ring mean) acts on f_hat = C^T z, and
+      ``L(sum_k z_k C_k) = sum_k z_k L(C_k)``; so L is applied to the K components once per step
+      (K shapes, not B) and the layer's pre-activation is ``Z [L(C_1); ...; L(C_K)] + b``. The product C^T z
+      itself is never formed.
+    """
+    layers, C, dec_b = params["conv"], params["C"], params["dec_b"]
+    n, (K, width) = X.shape[0], C.shape
+    n_verts = width // MU
+    p0 = layers[0]
+    y = _channels(XX, jnp.concatenate([p0["w_point"], p0["w_neighbour"]], axis=1)) + p0["b"]
+    x = y if _is_linear(0, len(layers)) else jnp.tanh(y)
+    for depth in range(1, len(layers)):
+        y = conv.conv(layers[depth], op, x)
+        x = y if _is_linear(depth, len(layers)) else jnp.tanh(y)
+    Z = x.reshape(n, -1) @ C.T
+    decoded = conv.conv_transposed(layers[-1], op, C.reshape(K, n_verts, MU), jnp.zeros((MU,), C.dtype))
+    y = jnp.tanh((Z @ decoded.reshape(K, -1)).reshape(n, n_verts, MU) + dec_b[-1])
+    for depth in reversed(range(len(layers) - 1)):
+        y = jnp.tanh(conv.conv_transposed(layers[depth], op, y, dec_b[depth]))
+    return _terms(params, lam, X, Z, y, lambda1, lambda2, theta)
+
+
+def _total(params, op, lam, X, XX, hyper):
+    terms = training_terms(params, op, lam, X, XX, **dict(hyper))
+    return terms["total"], terms
+
+
+def make_step(optimizer, hyper: dict):
+    """One Adam step: ``step(params, opt_state, op, lam, X, XX) -> (params, opt_state, terms)``.
+
+    ``terms`` are the loss terms at the parameters *before* the update (what ``value_and_grad`` evaluates).
+    Two jit-compiled functions, ``step.grad`` (loss terms and gradient) and ``step.update`` (Adam), called
+    one after the other: compiled as one program, XLA fuses the update into the gradient's products and the
+    step ran 1.9x slower on this CPU (measured, V = 2200, 70 shapes, K = 50: 114-133 ms against 61-70 ms).
+    """
+    grad = jax.jit(jax.value_and_grad(_total, has_aux=True), static_argnums=5)
+
+    @jax.jit
+    def update(grads, opt_state, params):
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state
+
+    frozen = tuple(sorted(hyper.items()))
+
+    def step(params, opt_state, op, lam, X, XX):
+        (_, terms), grads = grad(params, op, lam, X, XX, frozen)
+        params, opt_state = update(grads, opt_state, params)
+        return params, opt_state, terms
+
+    step.grad, step.update, step.hyper = grad, update, frozen
+    return step
+
+
+# --- the trained model -------------------------------------------------------------------------------------
+
+@dataclass(eq=False)
+class Model:
+    """A trained autoencoder on one reference mesh.
+
+    Attributes: ``rest`` (V, 3) and ``faces`` (F, 3) of the reference mesh; ``scaler`` (the
+    :class:`meshae.acap.FeatureScaler` fitted on the training features); ``params`` (numpy float32 pytree,
+    see :func:`init_params`); ``settings`` (dict: n_components, layers, weights, lambda1, lambda2, theta,
+    d_min, d_max, learning_rate, batch_size, seed, steps); ``history`` (dict of (steps,) float64 arrays, one per
+    :data:`LOSS_TERMS`, the loss before each update); ``train_seconds`` (the whole :func:`fit`) and ``timings``
+    (seconds per phase: ``features``, ``geodesics``, ``compile``, ``training``); ``train_codes`` (N_train, K),
+    the latent codes Z of the training shapes under the final parameters (what Sec. 5's component analysis
+    takes its Z_min, Z_max from), or None.
+    """
+
+    rest: np.ndarray
+    faces: np.ndarray
+    scaler: acap.FeatureScaler
+    params: dict
+    settings: dict
+    history: dict = field(default_factory=dict)
+    train_seconds: float = float("nan")
+    timings: dict = field(default_factory=dict)
+    train_codes: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False)
+
+    # sizes
+    @property
+    def n_verts(self) -> int:
+        return int(self.rest.shape[0])
+
+    @property
+    def n_components(self) -> int:
+        return int(self.params["C"].shape[0])
+
+    @property
+    def components(self) -> np.ndarray:
+        """C reshaped to (K, V, mu): ``components[k, i]`` is C_k^i of Eq. 4."""
+        return np.asarray(self.params["C"]).reshape(self.n_components, self.n_verts, MU)
+
+    def __repr__(self) -> str:
+        return (f"Model(V={self.n_verts}, K={self.n_components}, layers={len(self.params['conv'])}, "
+                f"trained steps={len(self.history.get('total', ()))})")
+
+    # cached pieces
+    def _op(self):
+        if "op" not in self._cache:
+            self._cache["op"] = conv.neighbour_mean_operator(self.faces, self.n_verts)
+        return self._cache["op"]
+
+    def _jax_params(self):
+        if "params" not in self._cache:
+            self._cache["params"] = jax.tree_util.tree_map(jnp.asarray, self.params)
+        return self._cache["params"]
+
+    def _fn(self, name):
+        if name not in self._cache:
+            fn = {"encode": encode_scaled, "decode": decode_scaled}[name]
+            self._cache[name] = jax.jit(fn)
+        return self._cache[name]
+
+    def solver(self) -> acap.ReconstructionSolver:
+        """The model's :func:`meshae.acap.reconstruction_solver` (factored once, on first use)."""
+        if "solver" not in self._cache:
+            self._cache["solver"] = acap.reconstruction_solver(self.rest, self.faces, self.settings["weights"])
+        return self._cache["solver"]
+
+    # features <-> codes <-> positions
+    def features(self, frames) -> np.ndarray:
+        """ACAP features (N, V, 9) of frames (N, V, 3) on the model's reference mesh (same weights as training)."""
+        frames = _check_frames(frames, self.n_verts, "Model.features")
+        return acap.features(self.rest, frames, self.faces, weights=self.settings["weights"])
+
+    def encode_features(self, feats) -> np.ndarray:
+        """Latent codes Z (N, K) of unscaled ACAP features (N, V, 9)."""
+        feats = _check_features(feats, self.n_verts, "Model.encode_features")
+        X = jnp.asarray(self.scaler.transform(feats), jnp.float32)
+        return np.asarray(self._fn("encode")(self._jax_params(), self._op(), X), np.float64)
+
+    def encode(self, frames) -> np.ndarray:
+        """Latent codes Z (N, K) of shapes given as vertex positions (N, V, 3) (or one (V, 3) shape)."""
+        return self.encode_features(self.features(frames))
+
+    def decode_features(self, Z) -> np.ndarray:
+        """Unscaled ACAP features (N, V, 9) decoded from latent codes Z (N, K) (or one (K,) code)."""
+        Z = np.asarray(Z, np.float64)
+        if Z.ndim == 1:
+            Z = Z[None]
+        if Z.ndim != 2 or Z.shape[1] != self.n_components:
+            raise ValueError(f"Z must be (N, K) with K = {self.n_components}, got shape {Z.shape}")
+        if not np.isfinite(Z).all():
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(Z))[0])
+            raise ValueError(f"Z has non-finite entries (e.g. at (shape, component) {bad})")
+        X_hat = self._fn("decode")(self._jax_params(), self._op(), jnp.asarray(Z, jnp.float32))
+        return self.scaler.inverse_transform(np.asarray(X_hat, np.float64))
+
+    def decode(self, Z) -> np.ndarray:
+        """Vertex positions (N, V, 3) of latent codes Z (N, K): decoder, inverse scaling, ACAP reconstruction."""
+        return self.solver()(self.decode_features(Z))
+
+    def reconstruct(self, frames) -> np.ndarray:
+        """decode(encode(frames)): the autoencoder's reconstruction (N, V, 3) of shapes (N, V, 3)."""
+        return self.decode(self.encode(frames))
+
+    # files
+    def to_arrays(self) -> dict:
+        """Everything :meth:`save` writes, as plain arrays (no object arrays)."""
+        out = {"format": np.array(FORMAT), "rest": np.asarray(self.rest, np.float64),
+               "faces": np.asarray(self.faces, np.int64), "settings": np.array(json.dumps(self.settings)),
+               "train_seconds": np.array(float(self.train_seconds)), "timings": np.array(json.dumps(self.timings))}
+        out.update(self.scaler.to_arrays())
+        out.update(_flatten_params(self.params))
+        out.update({f"history_{k}": np.asarray(v, np.float64) for k, v in self.history.items()})
+        if self.train_codes is not None:
+            out["train_codes"] = np.asarray(self.train_codes, np.float64)
+        return out
+
+    def save(self, path, overwrite: bool = False) -> Path:
+        """Write the model to one ``.npz`` (reference mesh, scaler, parameters, settings, history). Returns the path.
+
+        Refuses to replace an existing file unless ``overwrite=True``.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+        _write_npz(path, self.to_arrays())
+        return path
+
+    @classmethod
+    def load(cls, path, reference=None) -> Model:
+        """Read a model written by :meth:`save` (or a training checkpoint), with ``allow_pickle=False``.
+
+        ``reference``, if given (a :class:`MeshSequence` or ``(rest, faces)``), must be the mesh the model was
+        trained on; a model of another mesh raises :class:`meshae.MeshError`. So does a truncated or damaged
+        file, or one whose arrays disagree with each other.
+        """
+        arrays = _read_npz(path)
+        model = _model_from_arrays(arrays, path)
+        if reference is not None:
+            rest, faces = ((reference.rest, reference.faces) if isinstance(reference, MeshSequence)
+                           else reference)
+            _check_same_mesh(model, np.asarray(rest), np.asarray(faces), f"{path}")
+        return model
+
+
+def _flatten_params(params) -> dict:
+    out = {"param_C": np.asarray(params["C"])}
+    for depth, p in enumerate(params["conv"]):
+        for name, value in p.items():
+            out[f"param_conv{depth}_{name}"] = np.asarray(value)
+        out[f"param_dec{depth}_b"] = np.asarray(params["dec_b"][depth])
+    return out
+
+
+def _unflatten_params(arrays, layers: int) -> dict:
+    return {
+        "conv": [{name: np.asarray(arrays[f"param_conv{d}_{name}"]) for name in ("w_point", "w_neighbour", "b")}
+                 for d in range(layers)],
+        "C": np.asarray(arrays["param_C"]),
+        "dec_b": [np.asarray(arrays[f"param_dec{d}_b"]) for d in range(layers)],
+    }
+
+
+def _write_npz(path: Path, arrays: dict) -> None:
+    """np.savez to a temporary name, then rename: a crash mid-write never leaves a half file under ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _read_npz(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such model file")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as err:
+        raise MeshError(f"{path}: not a readable model file (truncated or damaged?): {err}") from None
+    fmt = str(arrays.get("format", ""))
+    if fmt != FORMAT:
+        raise MeshError(f"{path}: not a meshae model file (format {fmt!r}, expected {FORMAT!r})")
+    return arrays
+
+
+def _model_from_arrays(arrays: dict, where) -> Model:
+    try:
+        settings = json.loads(str(arrays["settings"]))
+        layers = int(settings["layers"])
+        params = _unflatten_params(arrays, layers)
+        scaler = acap.FeatureScaler.from_arrays(arrays)
+        rest, faces = np.asarray(arrays["rest"], np.float64), np.asarray(arrays["faces"], np.int64)
+        history = {k[len("history_"):]: np.asarray(v) for k, v in arrays.items() if k.startswith("history_")}
+        seconds = float(arrays.get("train_seconds", np.nan))
+        timings = json.loads(str(arrays.get("timings", "{}")))
+        codes = np.asarray(arrays["train_codes"], np.float64) if "train_codes" in arrays else None
+    except (KeyError, ValueError, TypeError) as err:
+        raise MeshError(f"{where}: model file is missing or has a bad entry: {err}") from None
+    V = rest.shape[0] if rest.ndim == 2 else -1
+    K = int(settings.get("n_components", -1))
+    expected = {"param_C": (K, MU * V), **{f"param_conv{d}_{n}": s for d in range(layers)
+                                           for n, s in (("w_point", (MU, MU)), ("w_neighbour", (MU, MU)),
+                                                        ("b", (MU,)))},
+                **{f"param_dec{d}_b": (MU,) for d in range(layers)}}
+    flat = _flatten_params(params)
+    bad = [f"{k} {flat[k].shape} (expected {s})" for k, s in expected.items() if flat[k].shape != s]
+    if rest.ndim != 2 or rest.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3 or bad:
+        raise MeshError(f"{where}: model file is inconsistent: rest {rest.shape}, faces {faces.shape}, "
+                        + (", ".join(bad) or "parameters ok"))
+    if faces.size and (faces.min() < 0 or faces.max() >= V):
+        raise MeshError(f"{where}: model file is inconsistent: faces index vertices outside 0..{V - 1}")
+    if not all(np.isfinite(v).all() for v in flat.values()):
+        raise MeshError(f"{where}: model file has non-finite parameters")
+    if codes is not None and (codes.ndim != 2 or codes.shape[1] != K or not np.isfinite(codes).all()):
+        raise MeshError(f"{where}: model file is inconsistent: train_codes {codes.shape} (expected (N, {K}), finite)")
+    return Model(rest, faces, scaler, params, settings, history, seconds, timings, codes)
+
+
+def _check_same_mesh(model: Model, rest: np.ndarray, faces: np.ndarray, where: str) -> None:
+    if rest.shape != model.rest.shape or faces.shape != model.faces.shape:
+        raise MeshError(f"{where}: the model was trained on another mesh (V={model.n_verts}, "
+                        f"F={len(model.faces)}), not this one (V={rest.shape[0]}, F={len(faces)})")
+    if not np.array_equal(faces, model.faces):
+        raise MeshError(f"{where}: the model was trained on a mesh with the same sizes but different faces")
+    if not np.allclose(rest, model.rest, rtol=0, atol=1e-9 * max(1.0, float(np.abs(model.rest).max()))):
+        raise MeshError(f"{where}: the model was trained on a mesh with the same faces but another rest shape")
+
+
+# --- input checks ------------------------------------------------------------------------------------------
+
+def _as_sequence(data) -> MeshSequence:
+    if isinstance(data, MeshSequence):
+        return data
+    try:
+        rest, frames, faces = data
+    except (TypeError, ValueError):
+        raise ValueError("data must be a MeshSequence or a tuple (rest (V, 3), frames (N, V, 3), faces (F, 3))"
+                         ) from None
+    return MeshSequence("data", faces, rest, frames)
+
+
+def _check_frames(frames, n_verts: int, where: str) -> np.ndarray:
+    frames = np.asarray(frames, np.float64)
+    if frames.ndim == 2:
+        frames = frames[None]
+    if frames.ndim != 3 or frames.shape[1:] != (n_verts, 3):
+        raise MeshError(f"{where}: frames must be (N, {n_verts}, 3) for this model's mesh, got shape {frames.shape}")
+    acap.check_frames(frames, n_verts)
+    return frames
+
+
+def _check_features(feats, n_verts: int, where: str) -> np.ndarray:
+    feats = np.asarray(feats, np.float64)
+    if feats.ndim == 2:
+        feats = feats[None]
+    if feats.ndim != 3 or feats.shape[1:] != (n_verts, 9):
+        raise MeshError(f"{where}: features must be (N, {n_verts}, 9), got shape {feats.shape}")
+    bad = ~np.isfinite(feats).all(axis=-1)
+    if bad.any():
+        m, i = np.argwhere(bad)[0]
+        raise MeshError(f"{where}: features contain NaN or inf at {int(bad.sum())} (frame, vertex) pairs, "
+                        f"e.g. frame {int(m)}, vertex {int(i)}")
+    return feats
+
+
+def _fingerprint(X: np.ndarray, faces: np.ndarray) -> str:
+    """A hash of the training features and faces: a checkpoint resumes only on the data it was made from."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(X).tobytes())
+    h.update(np.ascontiguousarray(faces).tobytes())
+    return h.hexdigest()[:32]
+
+
+# --- checkpoints -------------------------------------------------------------------------------------------
+
+def checkpoint_path(checkpoint_dir, step: int) -> Path:
+    """Where :func:`fit` writes the checkpoint after ``step`` steps: ``checkpoint_dir/step_000200.npz``."""
+    return Path(checkpoint_dir) / f"step_{int(step):06d}.npz"
+
+
+def latest_checkpoint(checkpoint_dir) -> Path | None:
+    """The checkpoint with the most steps in ``checkpoint_dir`` (None if there is none)."""
+    paths = sorted(glob.glob(str(Path(checkpoint_dir) / _CHECKPOINT_GLOB)))
+    return Path(paths[-1]) if paths else None
+
+
+def _save_checkpoint(path: Path, model: Model, opt_state, step: int, fingerprint: str) -> None:
+    arrays = model.to_arrays()
+    leaves = jax.tree_util.tree_leaves(opt_state)
+    arrays.update({f"opt_{i:03d}": np.asarray(leaf) for i, leaf in enumerate(leaves)})
+    arrays.update({"step": np.array(step, np.int64), "fingerprint": np.array(fingerprint)})
+    _write_npz(path, arrays)
+
+
+def _load_checkpoint(path, optimizer, params, fingerprint: str, settings: dict):
+    arrays = _read_npz(path)
+    if "step" not in arrays:
+        raise MeshError(f"{path}: a model file, not a training checkpoint (no optimizer state)")
+    if str(arrays.get("fingerprint")) != fingerprint:
+        raise MeshError(f"{path}: this checkpoint was made from other training data (another mesh, other frames "
+                        "or other feature settings); it cannot resume this run")
+    saved = json.loads(str(arrays["settings"]))
+    differ = [k for k in settings if k != "steps" and saved.get(k) != settings[k]]
+    if differ:
+        raise ValueError(f"{path}: the checkpoint was trained with other settings: "
+                         + ", ".join(f"{k}={saved.get(k)!r} (now {settings[k]!r})" for k in differ))
+    model = _model_from_arrays(arrays, path)
+    template = optimizer.init(params)
+    treedef = jax.tree_util.tree_structure(template)
+    n_leaves = treedef.num_leaves
+    try:
+        leaves = [jnp.asarray(arrays[f"opt_{i:03d}"]) for i in range(n_leaves)]
+    except KeyError as err:
+        raise MeshError(f"{path}: checkpoint is missing optimizer state {err}") from None
+    step = int(arrays["step"])
+    return model, jax.tree_util.tree_unflatten(treedef, leaves), step
+
+
+# --- training ----------------------------------------------------------------------------------------------
+
+def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layers: int = 1,
+        learning_rate: float = 1e-3, batch_size: int | None = None, lambda1: float = 0.5, lambda2: float = 0.5,
+        theta: float = 5.0, d_min: float = 0.2, d_max: float = 0.4, weights: str = acap.DEFAULT_WEIGHTS,
+        init_std: float = 0.02, features=None, distances=None, checkpoint_every: int = 200, checkpoint_dir=None,
+        resume=None, progress: bool = True) -> Model:
+    """Train the autoencoder of Sec. 4 on a set of shapes and return the :class:`Model`.
+
+    Parameters
+    ----------
+    data : MeshSequence or (rest (V, 3), frames (N, V, 3), faces (F, 3)): the training shapes (pass
+        ``seq.subset(train)`` for a split, see :func:`split_every` / :func:`split_random`). At least 2 frames.
+    n_components : K, the latent dimension (rows of C). steps : Adam steps (the authors: 2000; notebooks pass
+        ``meshae.config.train_steps()``). seed : initialisation (and mini-batch) seed.
+    layers : convolution layers (9 -> 9 each; the last encoder layer linear when >= 2).
+    learning_rate, batch_size : Adam's rate (1e-3) and shapes per step (None: full batch, the authors').
+    lambda1, lambda2, theta, d_min, d_max : Eq. 8's weights, Eq. 7's theta, Eq. 5's ramp.
+    weights : the ACAP edge weights (features and reconstruction use the same).
+    init_std : standard deviation of the initial weights (the authors': 0.02).
+    features : precomputed unscaled ACAP features (N, V, 9) of ``data``'s frames (else computed here).
+    distances : precomputed normalised geodesic distances (V, V) (else :func:`meshae.geodesic.distances`).
+    checkpoint_every, checkpoint_dir : write ``checkpoint_dir/step_NNNNNN.npz`` every that many steps and at
+        the end (nothing is written when ``checkpoint_dir`` is None). A folder that already holds checkpoints
+        is refused unless resuming from one of them.
+    resume : a checkpoint file (or a folder: its latest) to continue from; the result is bitwise the run that
+        was never interrupted.
+    progress : show a tqdm bar with the loss terms.
+
+    Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, a
+    checkpoint of other data; :class:`DivergenceError` when the loss becomes non-finite (naming the step).
+    """
+    started = time.perf_counter()
+    seq = _as_sequence(data)
+    n_components, layers, steps = _check_int(n_components, "n_components"), _check_int(layers, "layers"), \
+        _check_int(steps, "steps", minimum=0)
+    if seq.n_frames < 2:
+        raise ValueError(f"fit needs at least 2 training shapes, got {seq.n_frames}")
+    if batch_size is not None:
+        batch_size = _check_int(batch_size, "batch_size")
+        if batch_size > seq.n_frames:
+            raise ValueError(f"batch_size {batch_size} exceeds the {seq.n_frames} training shapes")
+    if not (learning_rate > 0 and np.isfinite(learning_rate)):
+        raise ValueError(f"learning_rate must be a positive number, got {learning_rate}")
+    if not (init_std > 0 and np.isfinite(init_std)):
+        raise ValueError(f"init_std must be a positive number, got {init_std}")
+    if checkpoint_dir is not None:
+        checkpoint_every = _check_int(checkpoint_every, "checkpoint_every")
+
+    timings = {}
+    tick = time.perf_counter()
+    if features is None:
+        feats = acap.features(seq.rest, seq.frames, seq.faces, weights=weights)
+    else:
+        feats = features
+    feats = _check_features(feats, seq.n_verts, "fit: training features")
+    if len(feats) != seq.n_frames:
+        raise ValueError(f"fit: {len(feats)} feature frames for {seq.n_frames} shapes")
+    scaler = acap.FeatureScaler().fit(feats)
+    X = np.asarray(scaler.transform(feats), np.float32)
+    timings["features"], tick = time.perf_counter() - tick, time.perf_counter()
+
+    if distances is None:
+        distances = geodesic.distances(seq.rest, seq.faces)
+    if np.shape(distances) != (seq.n_verts, seq.n_verts):
+        raise MeshError(f"fit: distances must be ({seq.n_verts}, {seq.n_verts}), got {np.shape(distances)}")
+    lam = jnp.asarray(sparsity.support_weights(jnp.asarray(distances, jnp.float32), d_min, d_max), jnp.float32)
+    op = conv.neighbour_mean_operator(seq.faces, seq.n_verts)
+    timings["geodesics"], tick = time.perf_counter() - tick, time.perf_counter()
+
+    settings = {"n_components": n_components, "layers": layers, "weights": weights, "lambda1": float(lambda1),
+                "lambda2": float(lambda2), "theta": float(theta), "d_min": float(d_min), "d_max": float(d_max),
+                "learning_rate": float(learning_rate), "batch_size": batch_size, "seed": int(seed),
+                "init_std": float(init_std), "steps": steps}
+    hyper = {"lambda1": float(lambda1), "lambda2": float(lambda2), "theta": float(theta)}
+    optimizer = optax.adam(learning_rate)
+    key = jax.random.PRNGKey(seed)
+    params = init_params(jax.random.fold_in(key, 0), seq.n_verts, n_components, layers, std=init_std)
+    opt_state = optimizer.init(params)
+    fingerprint = _fingerprint(X, seq.faces)
+    history = {k: np.full(steps, np.nan) for k in LOSS_TERMS}
+    start = 0
+    if resume is not None:
+        path = Path(resume)
+        if path.is_dir():
+            path = latest_checkpoint(path)
+            if path is None:
+                raise MeshError(f"{resume}: no checkpoint ({_CHECKPOINT_GLOB}) to resume from")
+        saved, opt_state, start = _load_checkpoint(path, optimizer, params, fingerprint, settings)
+        if start > steps:
+            raise ValueError(f"{path}: the checkpoint is at step {start}, beyond steps={steps}")
+        params = jax.tree_util.tree_map(jnp.asarray, saved.params)
+        for k in LOSS_TERMS:
+            history[k][:start] = saved.history[k][:start]
+    elif checkpoint_dir is not None and latest_checkpoint(checkpoint_dir) is not None:
+        raise FileExistsError(f"{checkpoint_dir} already holds checkpoints (e.g. {latest_checkpoint(checkpoint_dir)}"
+                              "); pass resume= to continue that run, or choose an empty folder")
+
+    X_all = jnp.asarray(X)
+    XX_all = stacked_input(op, X_all)
+    step_fn = make_step(optimizer, hyper)
+    bar = _progress(steps, start, progress)
+    model = Model(seq.rest, seq.faces, scaler, {}, settings, history, timings=timings)
+    try:
+        for s in range(start, steps):
+            if s == start + 1:  # the first step includes compilation
+                timings["compile"], tick = time.perf_counter() - tick, time.perf_counter()
+            if batch_size is None:
+                Xb, XXb = X_all, XX_all
+            else:
+                rows = jnp.asarray(np.random.default_rng([seed, s]).choice(seq.n_frames, batch_size, replace=False))
+                Xb, XXb = X_all[rows], XX_all[rows]
+            params, opt_state, terms = step_fn(params, opt_state, op, lam, Xb, XXb)
+            values = jax.device_get(terms)
+            for k in LOSS_TERMS:
+                history[k][s] = float(values[k])
+            if not np.isfinite(values["total"]):
+                raise DivergenceError(
+                    f"training diverged at step {s + 1} of {steps}: the loss became {values['total']} ("
+                    + ", ".join(f"{k} {values[k]:.4g}" for k in LOSS_TERMS[1:])
+                    + f"); learning_rate={learning_rate} may be too large", step=s + 1)
+            bar.update(1)
+            if s % 10 == 9 or s == steps - 1:
+                bar.set_postfix({k: f"{values[k]:.4g}" for k in LOSS_TERMS}, refresh=False)
+            done = s + 1
+            if checkpoint_dir is not None and (done % checkpoint_every == 0 or done == steps):
+                model.params = _finite_params(params, done, steps)
+                model.train_codes = _codes(model, feats)
+                _save_checkpoint(checkpoint_path(checkpoint_dir, done), _trimmed(model, done), opt_state, done,
+                                 fingerprint)
+    finally:
+        bar.close()
+    model.params = _finite_params(params, steps, steps)
+    if "compile" not in timings:  # fewer than two steps ran
+        timings["compile"], tick = time.perf_counter() - tick, time.perf_counter()
+    timings["training"] = time.perf_counter() - tick
+    model.train_codes = _codes(model, feats)
+    model.train_seconds = time.perf_counter() - started
+    return model
+
+
+def _trimmed(model: Model, done: int) -> Model:
+    hist = {k: v[:done] for k, v in model.history.items()}
+    return Model(model.rest, model.faces, model.scaler, model.params, model.settings, hist, model.train_seconds,
+                 dict(model.timings), model.train_codes)
+
+
+def _codes(model: Model, feats: np.ndarray) -> np.ndarray:
+    """The training shapes' latent codes under the model's current parameters (a fresh cache: params changed)."""
+    model._cache.pop("params", None)
+    return model.encode_features(feats)
+
+
+def _finite_params(params, step: int, steps: int) -> dict:
+    out = jax.tree_util.tree_map(np.asarray, jax.device_get(params))
+    if not all(np.isfinite(leaf).all() for leaf in jax.tree_util.tree_leaves(out)):
+        raise DivergenceError(f"training diverged at step {step} of {steps}: the parameters became non-finite",
+                              step=step)
+    return out
+
+
+def _check_int(value, name: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _progress(steps: int, start: int, enabled: bool):
+    from tqdm.auto import tqdm
+    return tqdm(total=steps, initial=start, disable=not enabled, desc="training", unit="step")

@@ -1,0 +1,95 @@
+"""meshae.baselines.PCA against an independent eigendecomposition, exactness and closed forms; meshae.metrics.e_rms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import data_gen
+from meshae import MeshError, acap, baselines, metrics
+
+
+@pytest.fixture(scope="module")
+def bar():
+    return data_gen.twisting_bar(n_verts=150, n_frames=10)
+
+
+def test_components_are_the_covariance_eigenvectors(bar):
+    """Against eigh of the covariance matrix (not the SVD the implementation uses)."""
+    K = 4
+    pca = baselines.PCA().fit(bar, K)
+    Y = bar.frames.reshape(bar.n_frames, -1)
+    centred = Y - Y.mean(axis=0)
+    evals, evecs = np.linalg.eigh(centred.T @ centred)
+    order = np.argsort(evals)[::-1][:K]
+    comps = pca.components.reshape(K, -1)
+    np.testing.assert_allclose(pca.mean.reshape(-1), Y.mean(axis=0), atol=1e-14)
+    np.testing.assert_allclose(pca.singular_values ** 2, evals[order], rtol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(comps * evecs[:, order].T, axis=1)), 1.0, atol=1e-9)  # same up to sign
+    np.testing.assert_allclose(comps @ comps.T, np.eye(K), atol=1e-12)
+    assert pca.components.shape == (K, bar.n_verts, 3)
+
+
+def test_unseen_shapes_get_least_squares_weights(bar):
+    pca = baselines.PCA().fit(bar.subset(slice(0, 7)), 3)
+    unseen = bar.frames[7:]
+    basis = pca.components.reshape(3, -1).T
+    W, *_ = np.linalg.lstsq(basis, (unseen - pca.mean).reshape(len(unseen), -1).T, rcond=None)
+    np.testing.assert_allclose(pca.project(unseen), W.T, atol=1e-10)
+    np.testing.assert_allclose(pca.reconstruct(unseen), pca.mean + np.einsum("nk,kvc->nvc", W.T, pca.components),
+                               atol=1e-10)
+
+
+def test_a_one_direction_family_is_exact_with_one_component(bar):
+    rng = np.random.default_rng(0)
+    direction = rng.normal(size=bar.rest.shape)
+    frames = bar.rest + np.array([0.0, 0.3, -1.0, 2.0])[:, None, None] * direction
+    pca = baselines.PCA().fit((bar.rest, frames, bar.faces), 1)
+    unseen = bar.rest + np.array([5.0, -3.3])[:, None, None] * direction
+    np.testing.assert_allclose(pca.reconstruct(unseen), unseen, atol=1e-11)
+
+
+@pytest.mark.parametrize("space, scaled", [("positions", True), ("acap", True), ("acap", False)])
+def test_k_equal_to_n_train_is_exact_on_training_frames(bar, space, scaled):
+    pca = baselines.PCA(space=space, scaled=scaled).fit(bar, bar.n_frames)
+    out = pca.reconstruct(bar.frames)
+    if space == "positions":
+        np.testing.assert_allclose(out, bar.frames, atol=1e-12)
+    else:  # exact in the features: the ACAP roundtrip of the training frames
+        feats = acap.features(bar.rest, bar.frames, bar.faces)
+        np.testing.assert_allclose(out, acap.reconstruct(bar.rest, bar.faces, feats), atol=1e-9)
+
+
+def test_acap_pca_uses_the_feature_space(bar):
+    """With K < N the scaled and unscaled feature PCAs differ (the scaler reweights the two blocks)."""
+    a = baselines.PCA(space="acap").fit(bar, 2).reconstruct(bar.frames)
+    b = baselines.PCA(space="acap", scaled=False).fit(bar, 2).reconstruct(bar.frames)
+    assert np.abs(a - b).max() > 1e-6
+    pca = baselines.PCA(space="acap").fit(bar, 2)
+    assert pca.components.shape == (2, bar.n_verts, 9)
+
+
+def test_bad_input(bar):
+    with pytest.raises(ValueError, match="cannot have 11 components from 10"):
+        baselines.PCA().fit(bar, 11)
+    with pytest.raises(ValueError, match="n_components"):
+        baselines.PCA().fit(bar, 0)
+    with pytest.raises(ValueError, match="space"):
+        baselines.PCA(space="splocs")
+    with pytest.raises(ValueError, match="not fitted"):
+        baselines.PCA().reconstruct(bar.frames)
+    with pytest.raises(MeshError, match="fitted mesh"):
+        baselines.PCA().fit(bar, 2).reconstruct(np.zeros((1, 5, 3)))
+
+
+def test_e_rms_closed_form_and_translation():
+    rng = np.random.default_rng(1)
+    truth = rng.normal(size=(3, 40, 3))
+    signs = rng.choice([-1.0, 1.0], size=(3, 20, 3))
+    delta = 0.002 * np.concatenate([signs, -signs], axis=1)      # zero mean per shape, every entry +-0.002
+    assert metrics.e_rms(truth, truth + delta) == pytest.approx(2.0, rel=1e-12)
+    shifted = truth + delta + rng.normal(size=(3, 1, 3))           # each shape's translation is removed
+    assert metrics.e_rms(truth, shifted) == pytest.approx(2.0, rel=1e-12)
+    assert metrics.e_rms(truth, truth) == 0.0
+    with pytest.raises(MeshError):
+        metrics.e_rms(truth, truth[:2])

@@ -1,0 +1,319 @@
+"""meshae.model: the network against a dense numpy reference, the loss of Eq. 8 term by term, training that
+is reproducible (same seed, resumed checkpoints: bitwise), divergence and bad input, files, and quality."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import data_gen
+import meshae
+from meshae import MeshError, acap, baselines, conv, geodesic, metrics
+from meshae import model as mm
+
+
+@pytest.fixture(scope="module")
+def bar():
+    return data_gen.twisting_bar(n_verts=150, n_frames=8)
+
+
+@pytest.fixture(scope="module")
+def trained(bar):
+    return mm.fit(bar, n_components=4, steps=30, progress=False)
+
+
+def dense_mean(faces, n_verts):
+    """The 1-ring mean matrix M = D^-1 A by a loop over faces (independent of meshae.mesh/conv)."""
+    rings = [set() for _ in range(n_verts)]
+    for f in faces:
+        for u in f:
+            rings[u].update(int(v) for v in f if v != u)
+    m = np.zeros((n_verts, n_verts))
+    for i, ring in enumerate(rings):
+        m[i, sorted(ring)] = 1.0 / len(ring)
+    return m
+
+
+def reference_network(params, M, X):
+    """Eqs. 1-3 in float64 numpy with a dense M: returns (Z, X_hat)."""
+    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), params)
+    x = np.asarray(X, np.float64)
+    layers = p["conv"]
+    for depth, layer in enumerate(layers):
+        y = x @ layer["w_point"].T + np.einsum("ij,bjc->bic", M, x) @ layer["w_neighbour"].T + layer["b"]
+        x = y if (len(layers) >= 2 and depth == len(layers) - 1) else np.tanh(y)
+    f = x.reshape(len(x), -1)
+    Z = f @ p["C"].T
+    y = (Z @ p["C"]).reshape(x.shape)
+    for layer, b in reversed(list(zip(layers, p["dec_b"]))):
+        y = np.tanh(y @ layer["w_point"] + np.einsum("ij,bjc->bic", M, y) @ layer["w_neighbour"] + b)
+    return Z, y
+
+
+def scaled_features(seq):
+    feats = acap.features(seq.rest, seq.frames, seq.faces)
+    return np.asarray(acap.FeatureScaler().fit(feats).transform(feats), np.float32)
+
+
+# --- splits ---------------------------------------------------------------------------------------------------
+
+def test_split_every_is_the_papers_split():
+    train, test = mm.split_every(25, 10)
+    assert train.tolist() == [0, 10, 20]
+    assert np.array_equal(np.sort(np.r_[train, test]), np.arange(25)) and not set(train) & set(test)
+    assert mm.split_every(7, 3, offset=1)[0].tolist() == [1, 4]
+    with pytest.raises(ValueError):
+        mm.split_every(10, 0)
+
+
+def test_split_random_is_seeded_and_a_partition():
+    a, b = mm.split_random(71, 36, seed=3)
+    assert len(a) == 36 and len(b) == 35 and np.array_equal(np.sort(np.r_[a, b]), np.arange(71))
+    assert np.array_equal(a, mm.split_random(71, 36, seed=3)[0])
+    assert not np.array_equal(a, mm.split_random(71, 36, seed=4)[0])
+    with pytest.raises(ValueError):
+        mm.split_random(5, 6)
+
+
+# --- the network and the loss ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_network_matches_dense_reference(bar, layers):
+    X = scaled_features(bar)
+    params = mm.init_params(jax.random.PRNGKey(1), bar.n_verts, 5, layers, std=0.3)
+    params["dec_b"] = [jnp.linspace(-0.2, 0.3, 9) * (d + 1) for d in range(layers)]
+    params["conv"][0]["b"] = jnp.linspace(0.1, -0.1, 9)
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    Z_ref, X_ref = reference_network(params, dense_mean(bar.faces, bar.n_verts), X)
+    Z = mm.encode_scaled(params, op, X)
+    np.testing.assert_allclose(Z, Z_ref, rtol=2e-5, atol=2e-5 * np.abs(Z_ref).max())
+    np.testing.assert_allclose(mm.decode_scaled(params, op, jnp.asarray(Z_ref, jnp.float32)), X_ref, atol=2e-5)
+
+
+@pytest.mark.parametrize("layers", [1, 3])
+def test_training_order_gives_the_same_loss_and_gradient(bar, layers):
+    """training_terms (the input's mean precomputed, the decoder's first layer applied to C) equals loss_terms."""
+    X = jnp.asarray(scaled_features(bar))
+    params = mm.init_params(jax.random.PRNGKey(3), bar.n_verts, 4, layers, std=0.3)
+    params["dec_b"] = [jnp.full(9, 0.1 * (d + 1)) for d in range(layers)]
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    lam = jnp.asarray(np.clip((geodesic.distances(bar.rest, bar.faces) - 0.2) / 0.2, 0, 1))
+    XX = mm.stacked_input(op, X)
+    plain = mm.loss_terms(params, op, lam, X, theta=0.5)
+    fast = mm.training_terms(params, op, lam, X, XX, theta=0.5)
+    for k in mm.LOSS_TERMS:
+        np.testing.assert_allclose(float(fast[k]), float(plain[k]), rtol=2e-5)
+    g_plain = jax.grad(lambda p: mm.loss_terms(p, op, lam, X, theta=0.5)["total"])(params)
+    g_fast = jax.grad(lambda p: mm.training_terms(p, op, lam, X, XX, theta=0.5)["total"])(params)
+    for a, b in zip(jax.tree_util.tree_leaves(g_fast), jax.tree_util.tree_leaves(g_plain)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()))
+
+
+def test_last_encoder_layer_is_linear_only_with_two_layers(bar):
+    """A wrong activation rule changes the codes: tanh bounds |f| by 1, a linear last layer does not."""
+    X = 3.0 * scaled_features(bar)
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    for layers, bounded in [(1, True), (2, False)]:
+        params = mm.init_params(jax.random.PRNGKey(0), bar.n_verts, 2, layers, std=2.0)
+        params["C"] = jnp.eye(2, 9 * bar.n_verts)          # z = the first two entries of f
+        Z = np.asarray(mm.encode_scaled(params, op, X))
+        assert (np.abs(Z).max() <= 1.0) == bounded
+
+
+def test_loss_terms_are_eq8(bar):
+    X = scaled_features(bar)
+    params = mm.init_params(jax.random.PRNGKey(2), bar.n_verts, 3, 1, std=0.3)
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    d = geodesic.distances(bar.rest, bar.faces)
+    lam = np.clip((d.astype(np.float64) - 0.2) / 0.2, 0, 1)                  # Eq. 5
+    Z, X_hat = reference_network(params, dense_mean(bar.faces, bar.n_verts), X)
+    rec = np.sum((X_hat - X) ** 2) / len(X)
+    Cs = np.asarray(params["C"], np.float64).reshape(3, bar.n_verts, 9)
+    norms = np.linalg.norm(Cs, axis=2)
+    centres = norms.argmax(axis=1)                                           # Eq. 6
+    om = np.mean([lam[:, c] @ n for c, n in zip(centres, norms)])            # Eq. 4
+    zp = np.mean(np.maximum(np.abs(Z).max(axis=0) - 0.25, 0))                # hinge, theta = 0.25 so it bites
+    assert zp > 0
+    terms = mm.loss_terms(params, op, jnp.asarray(lam, jnp.float32), X, theta=0.25, lambda1=0.3, lambda2=0.7)
+    np.testing.assert_allclose(float(terms["reconstruction"]), rec, rtol=1e-5)
+    np.testing.assert_allclose(float(terms["omega"]), om, rtol=1e-5)
+    np.testing.assert_allclose(float(terms["z_penalty"]), zp, rtol=1e-4)
+    np.testing.assert_allclose(float(terms["total"]), rec + 0.3 * om + 0.7 * zp, rtol=1e-5)
+
+
+# --- training ---------------------------------------------------------------------------------------------------
+
+def test_training_lowers_the_loss_and_records_every_term(trained):
+    h = trained.history
+    assert set(h) == set(mm.LOSS_TERMS) and all(len(v) == 30 for v in h.values())
+    np.testing.assert_allclose(h["total"], h["reconstruction"] + 0.5 * h["omega"] + 0.5 * h["z_penalty"],
+                               rtol=1e-5)
+    assert h["total"][-1] < 0.5 * h["total"][0]
+    assert trained.components.shape == (4, trained.n_verts, 9)
+    assert set(trained.timings) == {"features", "geodesics", "compile", "training"}
+    assert trained.train_codes.shape == (8, 4)
+    assert all(t >= 0 for t in trained.timings.values())
+
+
+def test_fit_takes_a_tuple_and_precomputed_inputs(bar, trained):
+    feats = acap.features(bar.rest, bar.frames, bar.faces)
+    d = geodesic.distances(bar.rest, bar.faces)
+    again = mm.fit((bar.rest, bar.frames, bar.faces), n_components=4, steps=30, progress=False,
+                   features=feats, distances=d)
+    for a, b in zip(jax.tree_util.tree_leaves(again.params), jax.tree_util.tree_leaves(trained.params)):
+        assert np.array_equal(a, b)
+
+
+def test_same_seed_same_model_other_seed_other_model(bar, trained):
+    same = mm.fit(bar, n_components=4, steps=30, progress=False)
+    other = mm.fit(bar, n_components=4, steps=30, progress=False, seed=1)
+    assert np.array_equal(same.params["C"], trained.params["C"])
+    assert np.array_equal(same.history["total"], trained.history["total"])
+    assert not np.array_equal(other.params["C"], trained.params["C"])
+
+
+@pytest.mark.parametrize("batch_size", [None, 5])
+def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_size):
+    kw = dict(n_components=3, progress=False, checkpoint_every=4, batch_size=batch_size)
+    full = mm.fit(bar, steps=10, checkpoint_dir=tmp_path / "a", **kw)
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == \
+        ["step_000004.npz", "step_000008.npz", "step_000010.npz"]
+    # an interrupted run: the first 4 steps only, then resumed from its checkpoint
+    mm.fit(bar, steps=4, checkpoint_dir=tmp_path / "b", **kw)
+    resumed = mm.fit(bar, steps=10, checkpoint_dir=tmp_path / "b", resume=tmp_path / "b" / "step_000004.npz", **kw)
+    for a, b in zip(jax.tree_util.tree_leaves(full.params), jax.tree_util.tree_leaves(resumed.params)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    for k in mm.LOSS_TERMS:
+        assert np.array_equal(full.history[k], resumed.history[k])
+    # a checkpoint is a model file too
+    at8 = meshae.model.Model.load(tmp_path / "a" / "step_000008.npz")
+    assert len(at8.history["total"]) == 8 and np.array_equal(at8.history["total"], full.history["total"][:8])
+
+
+def test_checkpoints_never_overwrite_another_run(bar, tmp_path):
+    mm.fit(bar, n_components=3, steps=2, progress=False, checkpoint_every=1, checkpoint_dir=tmp_path)
+    with pytest.raises(FileExistsError, match="resume"):
+        mm.fit(bar, n_components=3, steps=2, progress=False, checkpoint_every=1, checkpoint_dir=tmp_path)
+
+
+def test_resume_refuses_a_checkpoint_of_other_data(bar, tmp_path):
+    mm.fit(bar, n_components=3, steps=2, progress=False, checkpoint_every=1, checkpoint_dir=tmp_path)
+    with pytest.raises(MeshError, match="other training data"):
+        mm.fit(bar.subset(slice(0, 6)), n_components=3, steps=4, progress=False, resume=tmp_path)
+    with pytest.raises(ValueError, match="n_components"):
+        mm.fit(bar, n_components=4, steps=4, progress=False, resume=tmp_path)
+
+
+def test_divergence_stops_with_the_step(bar):
+    with pytest.raises(mm.DivergenceError, match=r"diverged at step \d+ of 20") as err:
+        mm.fit(bar, n_components=3, steps=20, progress=False, learning_rate=1e30)
+    assert 1 <= err.value.step <= 20
+
+
+# --- bad input -------------------------------------------------------------------------------------------------
+
+def test_bad_arguments_are_refused(bar):
+    with pytest.raises(ValueError, match="n_components"):
+        mm.fit(bar, n_components=0, steps=1, progress=False)
+    with pytest.raises(ValueError, match="at least 2 training shapes"):
+        mm.fit(bar.subset([3]), n_components=2, steps=1, progress=False)
+    with pytest.raises(ValueError, match="data must be"):
+        mm.fit(bar.frames, n_components=2, steps=1, progress=False)
+
+
+def test_nan_features_are_named(bar):
+    feats = acap.features(bar.rest, bar.frames, bar.faces)
+    feats[5, 17, 4] = np.nan
+    with pytest.raises(MeshError, match="frame 5, vertex 17"):
+        mm.fit(bar, n_components=2, steps=1, progress=False, features=feats)
+
+
+def test_frames_of_another_mesh_are_refused(trained):
+    with pytest.raises(MeshError, match=f"\\(N, {trained.n_verts}, 3\\)"):
+        trained.encode(np.zeros((2, trained.n_verts + 1, 3)))
+    with pytest.raises(ValueError, match="K = 4"):
+        trained.decode(np.zeros((2, 5)))
+
+
+# --- the model and its file -------------------------------------------------------------------------------------
+
+def test_save_load_roundtrip(trained, bar, tmp_path):
+    path = trained.save(tmp_path / "model")
+    assert path.name == "model.npz"
+    with pytest.raises(FileExistsError):
+        trained.save(path)
+    loaded = mm.Model.load(path, reference=bar)
+    for a, b in zip(jax.tree_util.tree_leaves(loaded.params), jax.tree_util.tree_leaves(trained.params)):
+        assert np.array_equal(a, b)
+    assert loaded.settings == trained.settings and loaded.scaler == trained.scaler
+    assert np.array_equal(loaded.history["omega"], trained.history["omega"])
+    assert np.array_equal(loaded.encode(bar.frames[:3]), trained.encode(bar.frames[:3]))
+    assert np.array_equal(loaded.decode(np.ones((1, 4))), trained.decode(np.ones((1, 4))))
+    assert np.array_equal(loaded.train_codes, trained.train_codes)
+    assert np.array_equal(loaded.train_codes, loaded.encode(bar.frames))     # the training shapes' codes
+
+
+def test_truncated_or_foreign_model_files_are_refused(trained, bar, tmp_path):
+    path = trained.save(tmp_path / "m.npz")
+    data = path.read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(MeshError, match="cut.npz.*truncated"):
+        mm.Model.load(cut)
+    other = data_gen.twisting_bar(n_verts=200, n_frames=3)
+    with pytest.raises(MeshError, match="another mesh"):
+        mm.Model.load(path, reference=other)
+    moved = (bar.rest + 0.1, bar.faces)
+    with pytest.raises(MeshError, match="another rest shape"):
+        mm.Model.load(path, reference=moved)
+    np.savez(tmp_path / "plain.npz", a=np.zeros(3))
+    with pytest.raises(MeshError, match="not a meshae model file"):
+        mm.Model.load(tmp_path / "plain.npz")
+    with pytest.raises(MeshError, match="no such"):
+        mm.Model.load(tmp_path / "missing.npz")
+
+
+def test_decode_goes_through_the_scaler_and_acap(trained, bar):
+    Z = trained.encode(bar.frames[:2])
+    feats = trained.decode_features(Z)
+    assert feats.shape == (2, bar.n_verts, 9)
+    pos = trained.decode(Z)
+    np.testing.assert_allclose(pos, acap.reconstruct(bar.rest, bar.faces, feats), atol=1e-10)
+    np.testing.assert_allclose(trained.reconstruct(bar.frames[:2]), pos, atol=1e-12)
+    assert trained.solver() is trained.solver()            # factored once
+
+
+# --- quality ---------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def held_out():
+    """A bar of 24 frames, every 4th for training (the paper's kind of split), K = 3 < 6 training shapes."""
+    seq = data_gen.twisting_bar(n_verts=300, n_frames=24)
+    train, test = mm.split_every(seq.n_frames, 4)
+    model = mm.fit(seq.subset(train), n_components=3, steps=600, progress=False)
+    return seq, train, test, model
+
+
+def test_autoencoder_generalises_to_unseen_frames(held_out):
+    """Held-out E_rms well below predicting the mean training shape (42.6 here; the autoencoder gets ~25)."""
+    seq, train, test, model = held_out
+    truth = seq.frames[test]
+    ae = metrics.e_rms(truth, model.reconstruct(truth))
+    mean = metrics.e_rms(truth, np.broadcast_to(seq.frames[train].mean(axis=0), truth.shape))
+    assert ae < 0.75 * mean, (ae, mean)
+
+
+@pytest.mark.xfail(strict=True, reason="measured: with the authors' settings the autoencoder does NOT beat PCA at "
+                   "equal K < N_train on held-out frames (here E_rms ~25 against 2.8 for PCA on positions and 1.6 "
+                   "for PCA on ACAP features); see notebooks/06_training.ipynb. Strict: an XPASS flags a change.")
+def test_autoencoder_beats_pca_on_unseen_frames(held_out):
+    """The paper's claim, at reduced size: held-out E_rms below PCA on positions and on ACAP features."""
+    seq, train, test, model = held_out
+    truth = seq.frames[test]
+    K = model.n_components
+    ae = metrics.e_rms(truth, model.reconstruct(truth))
+    pos = metrics.e_rms(truth, baselines.PCA().fit(seq.subset(train), K).reconstruct(truth))
+    feat = metrics.e_rms(truth, baselines.PCA(space="acap").fit(seq.subset(train), K).reconstruct(truth))
+    assert ae < pos and ae < feat, (ae, pos, feat)
