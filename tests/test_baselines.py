@@ -93,3 +93,51 @@ def test_e_rms_closed_form_and_translation():
     assert metrics.e_rms(truth, truth) == 0.0
     with pytest.raises(MeshError):
         metrics.e_rms(truth, truth[:2])
+
+
+# --- SPLOCS, wrapped ------------------------------------------------------------------------------
+
+def test_splocs_baseline_reconstructs_and_localizes_bumps():
+    """Positions: SPLOCS finds one component per planted bump; unseen frames come back closely."""
+    import data_gen
+    from meshae.baselines import SPLOCS
+
+    seq = data_gen.bumps(n_verts=600, n_frames=60, seed=3)
+    train, test = seq.subset(slice(0, 40)), seq.frames[40:]
+    model = SPLOCS().fit(train, 12)
+    assert model.components.shape == (12, seq.n_verts, 3) and np.all(np.diff(model.objective) <= 1e-9)
+    err = np.abs(model.reconstruct(test) - test).max()
+    assert err < 0.01 * np.abs(test - seq.rest).max()
+    mass = np.linalg.norm(model.components, axis=-1)
+    for name, part in seq.parts.items():
+        inside = (mass * part).sum(1) / mass.sum(1)
+        assert inside.max() > 0.95, f"no SPLOCS component concentrated in {name}"
+
+
+def test_splocs_on_acap_features_beats_positions_on_the_twisting_bar():
+    """The paper's 'SPLOCS with Gao et al.': a linear basis on ACAP features copes with the twist."""
+    import data_gen
+    from meshae.baselines import SPLOCS
+    from meshae.metrics import e_rms
+
+    seq = data_gen.twisting_bar(n_verts=300, n_frames=24, seed=0)
+    train = seq.subset(slice(0, None, 2))
+    test = seq.frames[1::2]
+    errors = {space: e_rms(test, SPLOCS(space=space).fit(train, 6).reconstruct(test))
+              for space in ("positions", "acap")}
+    assert errors["acap"] < errors["positions"], errors
+
+
+def test_splocs_rejects_impossible_sizes():
+    import data_gen
+    from meshae.baselines import SPLOCS
+
+    seq = data_gen.bumps(n_verts=200, n_frames=5, seed=0)
+    with pytest.raises(ValueError):
+        SPLOCS().fit(seq, 0)
+    with pytest.raises(ValueError):
+        SPLOCS().fit(seq, seq.n_verts + 1)
+    with pytest.raises(ValueError, match="not fitted"):
+        SPLOCS().reconstruct(seq.frames)
+    with pytest.raises(ValueError):
+        SPLOCS(space="edges")

@@ -139,13 +139,13 @@ def update_components(X, W, C, lam, U, rho: float, n_iter: int):
 
 def _check_inputs(X, rest, faces, n_components):
     X = np.asarray(X, np.float64)
-    if X.ndim != 3 or X.shape[2] != 3 or len(X) < 1:
-        raise MeshError(f"splocs: frames must be (N, V, 3) with N >= 1, got shape {X.shape}")
+    if X.ndim != 3 or len(X) < 1:
+        raise MeshError(f"splocs: frames must be (N, V, c) with N >= 1, got shape {X.shape}")
     if not np.isfinite(X).all():
         raise MeshError("splocs: the frames contain NaN or inf")
     rest = X[0] if rest is None else np.asarray(rest, np.float64)
     if rest.shape != X.shape[1:]:
-        raise MeshError(f"splocs: rest must be (V, 3) = {X.shape[1:]}, got shape {rest.shape}")
+        raise MeshError(f"splocs: rest must have the frames' shape {X.shape[1:]}, got shape {rest.shape}")
     if not np.isfinite(rest).all():
         raise MeshError("splocs: the rest shape contains NaN or inf")
     V = X.shape[1]
@@ -168,7 +168,8 @@ def _unit_cube_scale(rest: np.ndarray) -> float:
 
 def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max: float = 0.7,
            sparsity: float = 2.0, rho: float = 10.0, n_iter: int = 10, n_admm: int = 10,
-           nonnegative: bool = True, recentre: str = "safeguarded", seed=None, progress: bool = False) -> dict:
+           nonnegative: bool = True, recentre: str = "safeguarded", seed=None, progress: bool = False,
+           mesh=None) -> dict:
     """Sparse localized deformation components of an animation (Neumann et al. 2013), reference defaults.
 
     Parameters
@@ -191,6 +192,8 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
         keeps the centres chosen at initialisation.
     seed : unused (the method is deterministic); accepted so every baseline has the same signature.
     progress : print the objective after every outer iteration.
+    mesh : (V, 3) positions on which geodesics are measured; default ``rest``. Needed when X is not
+        positions (ACAP features: X (N, V, 9) and ``rest`` the identity feature).
 
     Algorithm (and where it departs from the reference code)
     ---------------------------------------------------------
@@ -241,10 +244,15 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
     scale = 1.0 / spread
     D = D * scale
     timings = {"geodesics": 0.0, "init": 0.0, "weights": 0.0, "admm": 0.0}
-    unit = _unit_cube_scale(rest)
+    # Geodesics live on a surface: the rest positions, or ``mesh`` when X holds other per-vertex data
+    # (SPLOCS on ACAP features, where "rest" is the identity feature).
+    surface = rest if mesh is None else np.asarray(mesh, np.float64)
+    if surface.shape != (X.shape[1], 3):
+        raise MeshError(f"splocs: the mesh for geodesics must be ({X.shape[1]}, 3), got shape {surface.shape}")
+    unit = _unit_cube_scale(surface)
     cache: dict[int, np.ndarray] = {}
     t = time.perf_counter()
-    distances_from = geodesic.source_distances(rest, faces)   # factor once; centres arrive one by one
+    distances_from = geodesic.source_distances(surface, faces)   # factor once; centres arrive one by one
     timings["geodesics"] += time.perf_counter() - t
 
     def support_maps(centres) -> np.ndarray:
@@ -261,7 +269,7 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
     N, V, _ = D.shape
     R = D.copy()
     W = np.zeros((N, K))
-    C = np.zeros((K, V, 3))
+    C = np.zeros((K,) + D.shape[1:])
     centres = np.zeros(K, np.int64)
     for k in range(K):
         idx = int(np.argmax(np.einsum("nvc,nvc->v", R, R)))
@@ -274,7 +282,7 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
             w = w / w[np.argmax(np.abs(w))]
         inside = 1.0 - support_maps([idx])[0]
         ww = float(w @ w)
-        c = np.tensordot(w, R, axes=(0, 0)) * inside[:, None] / ww if ww > 0 else np.zeros((V, 3))
+        c = np.tensordot(w, R, axes=(0, 0)) * inside[:, None] / ww if ww > 0 else np.zeros(D.shape[1:])
         W[:, k], C[k], centres[k] = w, c, idx
         R -= w[:, None, None] * c[None]
     timings["init"] = time.perf_counter() - t - timings["geodesics"]
@@ -348,9 +356,9 @@ def _check_frames(model: dict, X, where: str) -> np.ndarray:
     X = np.asarray(X, np.float64)
     if X.ndim == 2:
         X = X[None]
-    V = model["components"].shape[1]
-    if X.ndim != 3 or X.shape[1:] != (V, 3):
-        raise MeshError(f"{where}: frames must be (N, {V}, 3), got shape {X.shape}")
+    shape = model["components"].shape[1:]
+    if X.ndim != 3 or X.shape[1:] != shape:
+        raise MeshError(f"{where}: frames must be (N, {shape[0]}, {shape[1]}), got shape {X.shape}")
     if not np.isfinite(X).all():
         raise MeshError(f"{where}: the frames contain NaN or inf")
     return X

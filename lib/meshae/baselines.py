@@ -3,6 +3,10 @@
 :class:`PCA`: principal components of the training shapes, either of their vertex positions (the linear
 model SPLOCS and Bernard et al. sparsify) or of their ACAP features (a linear basis in the autoencoder's own
 feature space, reconstructed through :func:`meshae.acap.reconstruct`).
+
+:class:`SPLOCS`: sparse localized deformation components (Neumann et al. 2013; the algorithm is in
+``meshae._splocs``), on vertex positions (the paper's "Neumann et al.") or on ACAP features (its "SPLOCS
+with Gao et al.").
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import acap
+from . import _splocs, acap
 from .errors import MeshError
 
 SPACES = ("positions", "acap")
@@ -118,3 +122,109 @@ class PCA:
                                                                self.weights)
         feats = self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
         return self._cache["solver"](feats)
+
+
+#: The ACAP feature of an undeformed vertex: no rotation, S = I (channels r0 r1 r2 S00 S01 S02 S11 S12 S22).
+IDENTITY_FEATURE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0])
+
+
+@dataclass(eq=False)
+class SPLOCS:
+    """Sparse localized deformation components (Neumann et al. 2013) with the reference defaults.
+
+    ``SPLOCS(space="positions")`` factors the displacements of the vertex positions from the rest shape;
+    ``space="acap"`` factors the (unscaled) ACAP features' departure from the identity feature, with the same
+    geodesic support maps on the rest mesh, and reconstructs positions through the ACAP solve. The
+    parameters are those of :func:`meshae._splocs.splocs` (support distances 0.1-0.7 on the mesh in a unit
+    cube, sparsity 2, rho 10, 10 outer and 10 ADMM iterations).
+
+    After :meth:`fit`: ``components`` (K, V, c), ``centres`` (K,), ``objective`` (per outer iteration) and
+    ``result`` (everything :func:`meshae._splocs.splocs` returned). Unseen shapes are reconstructed with
+    unconstrained least-squares weights.
+    """
+
+    space: str = "positions"
+    d_min: float = 0.1
+    d_max: float = 0.7
+    sparsity: float = 2.0
+    rho: float = 10.0
+    n_iter: int = 10
+    n_admm: int = 10
+    weights: str = acap.DEFAULT_WEIGHTS
+    result: dict | None = field(default=None, repr=False)
+    _cache: dict = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self):
+        if self.space not in SPACES:
+            raise ValueError(f"SPLOCS space must be one of {SPACES}, got {self.space!r}")
+
+    @property
+    def n_components(self) -> int:
+        return 0 if self.result is None else len(self.result["components"])
+
+    @property
+    def components(self) -> np.ndarray:
+        self._check_fitted()
+        return self.result["components"]
+
+    @property
+    def centres(self) -> np.ndarray:
+        self._check_fitted()
+        return self.result["centres"]
+
+    @property
+    def objective(self) -> np.ndarray:
+        self._check_fitted()
+        return self.result["objective"]
+
+    def fit(self, data, n_components: int, features=None, progress: bool = False) -> SPLOCS:
+        """Fit K = ``n_components`` components to the training shapes of ``data`` (as :func:`meshae.fit`).
+
+        ValueError when K < 1 or K exceeds the vertex count (each component needs its own centre vertex).
+        """
+        from .model import _as_sequence
+
+        seq = _as_sequence(data)
+        self._cache = {"rest": seq.rest, "faces": seq.faces}
+        X, rest = self._to_space(seq.frames, features)
+        self.result = _splocs.splocs(X, rest, seq.faces, n_components, d_min=self.d_min, d_max=self.d_max,
+                                     sparsity=self.sparsity, rho=self.rho, n_iter=self.n_iter,
+                                     n_admm=self.n_admm, progress=progress, mesh=seq.rest)
+        return self
+
+    def _check_fitted(self):
+        if self.result is None:
+            raise ValueError("SPLOCS is not fitted: call fit(data, n_components) first")
+
+    def _to_space(self, frames, features=None):
+        rest, faces = self._cache["rest"], self._cache["faces"]
+        frames = np.asarray(frames, np.float64)
+        if frames.ndim == 2:
+            frames = frames[None]
+        if frames.ndim != 3 or frames.shape[1:] != rest.shape:
+            raise MeshError(f"SPLOCS: frames must be (N, {len(rest)}, 3) for the fitted mesh, got {frames.shape}")
+        acap.check_frames(frames, len(rest))
+        if self.space == "positions":
+            return frames, rest
+        feats = acap.features(rest, frames, faces, weights=self.weights) if features is None else features
+        return np.asarray(feats, np.float64), np.broadcast_to(IDENTITY_FEATURE, (len(rest), 9)).copy()
+
+    def project(self, frames) -> np.ndarray:
+        """Least-squares weights W (N, K) of shapes (N, V, 3) on the components."""
+        self._check_fitted()
+        return _splocs.splocs_weights(self.result, self._to_space(frames)[0])
+
+    def combine(self, W) -> np.ndarray:
+        """Shapes in SPLOCS's space (N, V, c) from weights W (N, K): rest + W C."""
+        self._check_fitted()
+        return _splocs.splocs_combine(self.result, W)
+
+    def reconstruct(self, frames) -> np.ndarray:
+        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
+        Y = self.combine(self.project(frames))
+        if self.space == "positions":
+            return Y
+        if "solver" not in self._cache:
+            self._cache["solver"] = acap.reconstruction_solver(self._cache["rest"], self._cache["faces"],
+                                                               self.weights)
+        return self._cache["solver"](Y)
