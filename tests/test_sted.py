@@ -163,3 +163,9 @@ def test_bad_input(sphere):
     collapsed[:, faces[0, 1]] = collapsed[:, faces[0, 0]]
     with pytest.raises(MeshError, match="zero length"):
         T.sted(collapsed, frames, faces)
+
+
+def test_metrics_exports_sted():
+    from meshae import metrics
+
+    assert metrics.sted is T.sted

@@ -1,10 +1,17 @@
-"""Error measures between shapes (implementation notes, section 4)."""
+"""Error measures between shapes (implementation notes, section 4).
+
+:func:`e_rms` is the paper's E_rms; :func:`sted` is STED (Vasa and Skala 2011), implemented in
+``meshae._sted`` with its parameters documented there.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ._sted import sted
 from .errors import MeshError
+
+__all__ = ["e_rms", "sted"]
 
 
 def e_rms(truth, approx) -> float:
