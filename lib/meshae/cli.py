@@ -1,0 +1,487 @@
+"""The command line: train a model on your own mesh sequence, reconstruct, synthesise, see the components.
+
+``python -m meshae SUBCOMMAND ...`` or the console script ``meshae``::
+
+    meshae fit DATA... --components K --out DIR [--steps N] [--seed S] [--layers L]
+                       [--test-every k | --train-every k] [--align] [--reference FILE] [--force]
+    meshae reconstruct --model DIR/model.npz DATA... --out DIR2 [--align] [--force]
+    meshae synthesize --model DIR/model.npz --weights 3=1.0,7=0.5 --out new.obj [--png new.png] [--force]
+    meshae components --model DIR/model.npz --out DIR3 [--force]
+
+DATA is a folder, a glob or a list of OBJ/PLY/OFF files sharing one connectivity (:func:`meshae.io.load_sequence`).
+User errors (a missing path, meshes of different connectivity, K < 1, a weight for a component that does not
+exist, a model of another mesh, an output that exists) exit with status 2 and one line on stderr; a training
+that diverges exits with status 1. Every file is written under a temporary name in its folder and renamed into
+place, so an interrupted run leaves no truncated output; existing outputs are replaced only with ``--force``,
+and an input file is never overwritten.
+
+Latent codes of the training shapes (Sec. 5 needs their per-dimension minimum and maximum) are
+``model.train_codes`` where the model holds them, else ``codes.npy`` saved next to ``model.npz`` by ``fit``.
+The component analysis and synthesis here use the model's reference mesh (the first file, or ``--reference``)
+as the reference shape r: Z_r = encode(reference mesh).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshError
+
+#: Exit status for a user error (bad arguments or input) and for a training that diverged.
+USER_ERROR, FAILED = 2, 1
+#: File names inside a ``fit`` output folder.
+MODEL_FILE, REPORT_FILE, CODES_FILE, COMPONENTS_DIR = "model.npz", "report.json", "codes.npy", "components"
+#: Components drawn in the gallery picture (all are written as meshes and single PNGs).
+GALLERY_SIZE = 12
+
+
+class UsageError(Exception):
+    """A bad command line: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def main(argv=None) -> int:
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); returns the exit status (0 on success)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return USER_ERROR
+        args.run(args)
+    except SystemExit as exit_:      # --help
+        return int(exit_.code or 0)
+    except (UsageError, MeshError, ValueError, OSError) as err:   # OSError: missing, existing, unwritable paths
+        print(f"meshae: error: {_one_line(err)}", file=sys.stderr)
+        return USER_ERROR
+    except KeyboardInterrupt:
+        print("meshae: interrupted (files are renamed into place only when complete)", file=sys.stderr)
+        return 130
+    except RuntimeError as err:   # DivergenceError and other failures of a run that was set up correctly
+        print(f"meshae: failed: {_one_line(err)}", file=sys.stderr)
+        return FAILED
+    return 0
+
+
+def _one_line(err) -> str:
+    return " ".join(str(err).split())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of every subcommand (each has ``--help``)."""
+    parser = _Parser(prog="meshae", description="Mesh-based autoencoders for localized deformation components "
+                     "(Tan et al., AAAI 2018): train on a mesh sequence, reconstruct, synthesise, analyse.")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+
+    p = sub.add_parser("fit", help="train a model on a mesh sequence", description="Train the autoencoder on "
+                       "DATA and write DIR/model.npz, DIR/report.json and DIR/components/ (ranked components).")
+    p.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob, or mesh files (OBJ/PLY/OFF) that "
+                   "share one connectivity; the first file is the reference mesh (a folder's rest.<ext> if it has one) "
+                   "unless --reference names one")
+    p.add_argument("--components", "-K", type=_positive_int, required=True, metavar="K",
+                   help="latent dimension K (the paper: 50)")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (must not exist or "
+                   "be empty, unless --force)")
+    p.add_argument("--steps", type=_positive_int, default=2000, help="Adam steps (default 2000, the authors')")
+    p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
+    p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
+    split = p.add_mutually_exclusive_group()
+    split.add_argument("--test-every", type=_positive_int, metavar="k", help="hold out every k-th shape (shapes "
+                       "k-1, 2k-1, ...) for testing; report.json gives E_rms on them")
+    split.add_argument("--train-every", type=_positive_int, metavar="k", help="train on every k-th shape "
+                       "(0, k, 2k, ...) and test on the rest: the paper's split for Swing (k = 10)")
+    p.add_argument("--align", action="store_true", help="remove rigid motion first: rotate and translate each "
+                   "shape onto the reference (Procrustes), as the paper does for Swing and Jumping")
+    p.add_argument("--reference", type=Path, metavar="FILE", help="the reference mesh (default: the first file)")
+    _common(p)
+    p.set_defaults(run=cmd_fit)
+
+    p = sub.add_parser("reconstruct", help="encode and decode meshes with a trained model",
+                       description="Encode and decode each input mesh (seen in training or not) and write the "
+                       "reconstructions into DIR2 under the input file names.")
+    p.add_argument("--model", required=True, type=Path, help="a model.npz written by `meshae fit`")
+    p.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob, or mesh files on the model's mesh")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR2", help="output folder")
+    p.add_argument("--align", action="store_true", help="align each input rigidly onto the model's reference "
+                   "before encoding (for a model fitted with --align); outputs are moved back")
+    _common(p)
+    p.set_defaults(run=cmd_reconstruct)
+
+    p = sub.add_parser("synthesize", help="make a new shape from weighted components (Eq. 9)",
+                       description="Synthesise a shape: z_s,i = Z_r,i + (Z_ih - Z_r,i) w_i for the components "
+                       "given (Eq. 9), decoded and written as a mesh.")
+    p.add_argument("--model", required=True, type=Path, help="a model.npz written by `meshae fit`")
+    p.add_argument("--weights", required=True, type=_weights, metavar="I=W,...",
+                   help="latent index = weight, comma separated, e.g. 3=1.0,7=0.5 (indices as in components/)")
+    p.add_argument("--out", required=True, type=Path, help="the mesh to write (.obj, .ply or .off)")
+    p.add_argument("--png", type=Path, help="also render the shape to this PNG")
+    _common(p)
+    p.set_defaults(run=cmd_synthesize)
+
+    p = sub.add_parser("components", help="render the component gallery of a trained model",
+                       description="Write each component's representative mesh, its strength render and a "
+                       "gallery, ranked strongest first.")
+    p.add_argument("--model", required=True, type=Path, help="a model.npz written by `meshae fit`")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR3", help="output folder")
+    _common(p)
+    p.set_defaults(run=cmd_components)
+    return parser
+
+
+def _common(p):
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _weights(text: str) -> dict:
+    out = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        index, sep, weight = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            i, w = int(index), float(weight)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r} is not INDEX=WEIGHT (e.g. 3=1.0)") from None
+        if i in out:
+            raise argparse.ArgumentTypeError(f"component {i} is given twice")
+        if not np.isfinite(w):
+            raise argparse.ArgumentTypeError(f"the weight of component {i} must be finite, got {weight!r}")
+        out[i] = w
+    if not out:
+        raise argparse.ArgumentTypeError("no weights given (e.g. 3=1.0,7=0.5)")
+    return out
+
+
+# --- subcommands ---------------------------------------------------------------------------------------------
+
+def cmd_fit(args) -> None:
+    """``meshae fit``: load, (align), split, train, and write model, codes, report and component gallery."""
+    from . import io, metrics
+    from . import model as mm
+
+    out = _check_fresh(args.out, args.force)
+    started = time.perf_counter()
+    seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
+    if args.align:
+        seq = type(seq)(seq.name, seq.faces, seq.rest, align(seq.frames, seq.rest), seq.parts)
+    n = seq.n_frames
+    if args.test_every:
+        test = np.arange(args.test_every - 1, n, args.test_every, dtype=np.int64)
+        train = np.setdiff1d(np.arange(n), test)
+    elif args.train_every:
+        train, test = mm.split_every(n, args.train_every)
+    else:
+        train, test = np.arange(n), np.arange(0)
+    if len(train) < 2:
+        raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
+    loaded = time.perf_counter()
+    _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
+               f"K={args.components}, {args.steps} steps")
+    model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
+                   progress=not args.quiet)
+    trained = time.perf_counter()
+    codes = model.encode(seq.frames[train])
+    error = {"train": metrics.e_rms(seq.frames[train], model.decode(codes))}
+    if len(test):
+        error["test"] = metrics.e_rms(seq.frames[test], model.reconstruct(seq.frames[test]))
+    _save_model(model, codes, out)
+    comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet)
+    report = {
+        "data": [str(d) for d in args.data], "name": seq.name, "n_verts": seq.n_verts, "n_faces": seq.n_faces,
+        "n_shapes": n, "train": train.tolist(), "test": test.tolist(), "align": bool(args.align),
+        "reference": str(args.reference) if args.reference else "first file (or the folder's rest file)",
+        "settings": model.settings,
+        "loss": {k: {"first": float(v[0]), "last": float(v[-1]), "min": float(np.min(v))}
+                 for k, v in model.history.items() if len(v)},
+        "e_rms": error, "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed",
+        "seconds": {"load": loaded - started, "train": trained - loaded,
+                    "total": time.perf_counter() - started},
+        "components": [_component_summary(c) for c in comps],
+    }
+    _write_bytes(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
+    test_text = f", held out {error['test']:.3f}" if "test" in error else ""
+    _say(args, f"fit: E_rms training {error['train']:.3f}{test_text}; wrote {out / MODEL_FILE}, {out / REPORT_FILE}"
+               f" and {len(comps)} components in {out / COMPONENTS_DIR} ({time.perf_counter() - started:.1f} s)")
+
+
+def cmd_reconstruct(args) -> None:
+    """``meshae reconstruct``: decode(encode(mesh)) for each input, written under the input's file name."""
+    from . import io
+
+    model = _load_model(args.model)
+    paths = _input_files(args.data)
+    names = [p.name for p in paths]
+    if len(set(names)) != len(names):
+        raise ValueError("two inputs share a file name; reconstructions are written under the input names")
+    out = _output_folder(args.out, [args.out / n for n in names], args.force, inputs=paths)
+    seq = io.load_sequence(paths)
+    _check_model_mesh(model, seq.n_verts, seq.faces, paths[0])
+    frames = seq.frames
+    if args.align:
+        rotation, shift = rigid_transforms(frames, model.rest)
+        frames = np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
+    recon = model.reconstruct(frames)
+    recon += (frames.mean(axis=1) - recon.mean(axis=1))[:, None]   # the decode's free translation: the input's
+    if args.align:   # back to where the inputs were
+        recon = np.einsum("nji,nvj->nvi", rotation, recon - shift[:, None])
+    for name, verts in zip(_progress(names, "writing", args.quiet), recon):
+        _write_mesh(out / name, verts, model.faces)
+    _say(args, f"reconstruct: wrote {len(names)} meshes to {out}")
+
+
+def cmd_synthesize(args) -> None:
+    """``meshae synthesize``: Eq. 9 with the given weights around the reference mesh, written as a mesh."""
+    from . import synthesis
+
+    model = _load_model(args.model)
+    targets = [args.out] + ([args.png] if args.png else [])
+    _check_extension(args.out)
+    for t in targets:
+        if t.exists() and not args.force:
+            raise FileExistsError(f"{t} exists; pass --force to replace it")
+    codes = _load_codes(model, args.model)
+    shape = synthesis.synthesize(model, args.weights, codes=codes, reference=_reference_code(model))
+    _write_mesh(args.out, shape.positions, model.faces)
+    if args.png:
+        from . import viz
+        title = ", ".join(f"{i}={w:g}" for i, w in shape.weights.items())
+        _write_bytes(args.png, viz.render_mesh(shape.positions, model.faces, title=f"synthesised: {title}").png)
+    _say(args, f"synthesize: wrote {', '.join(map(str, targets))}")
+
+
+def cmd_components(args) -> None:
+    """``meshae components``: the ranked gallery of a model's components."""
+    model = _load_model(args.model)
+    codes = _load_codes(model, args.model)
+    out = _check_fresh(args.out, args.force)
+    comps = _write_components(model, codes, out, args.quiet)
+    _say(args, f"components: wrote {len(comps)} components to {out}")
+
+
+# --- pieces ------------------------------------------------------------------------------------------------
+
+def align(frames: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Each frame (N, V, 3) rigidly moved onto ``reference`` (V, 3): the rotation and translation minimising
+    sum_i ||R p_i + t - q_i||^2 (orthogonal Procrustes / Kabsch, proper rotations only)."""
+    rotation, shift = rigid_transforms(frames, reference)
+    return np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
+
+
+def rigid_transforms(frames: np.ndarray, reference: np.ndarray):
+    """(R (N, 3, 3), t (N, 3)) with R frame_m + t closest to ``reference`` in least squares (Kabsch)."""
+    frames = np.asarray(frames, np.float64)
+    reference = np.asarray(reference, np.float64)
+    p_mean, q_mean = frames.mean(axis=1), reference.mean(axis=0)
+    H = np.einsum("nvi,vj->nij", frames - p_mean[:, None], reference - q_mean)   # sum_v p_v q_v^T
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", U, Vt)))
+    d[d == 0] = 1.0
+    D = np.zeros_like(H)
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.einsum("nji,njk,nlk->nil", Vt, D, U)   # V D U^T
+    return R, q_mean - np.einsum("nij,nj->ni", R, p_mean)
+
+
+def _reference_code(model) -> np.ndarray:
+    return model.encode(model.rest)[0]
+
+
+def _write_components(model, codes, folder: Path, quiet: bool):
+    """components(model) around the reference mesh, written to ``folder``: per rank ``rankNN_dimI.obj`` and
+    ``.png`` (strength heat map), ``gallery.png`` (the strongest :data:`GALLERY_SIZE`) and ``components.json``."""
+    from . import analysis, viz
+
+    comps = analysis.components(model, reference=_reference_code(model), codes=codes)
+    folder.mkdir(parents=True, exist_ok=True)
+    width = max(2, len(str(len(comps) - 1)))
+    top = max(float(comps[0].strength.max()), 1e-12)
+    written = set()
+    for c in _progress(comps, "rendering components", quiet):
+        stem = f"rank{c.rank:0{width}d}_dim{c.index}"
+        written |= {f"{stem}.obj", f"{stem}.png"}
+        _write_mesh(folder / f"{stem}.obj", c.positions, model.faces)
+        figure = viz.render_mesh(c.positions, model.faces, c.strength, clim=(0.0, top), scalar_bar_title="strength",
+                                 title=f"rank {c.rank}: latent {c.index} ({c.extreme}), distance {c.distance:.3g}")
+        _write_bytes(folder / f"{stem}.png", figure.png)
+    shown = comps[:GALLERY_SIZE]
+    grid = viz.render_grid([c.positions for c in shown], model.faces, [c.strength for c in shown],
+                           titles=[f"#{c.rank}: latent {c.index}" for c in shown], clim=(0.0, top),
+                           scalar_bar_title="strength", ncols=min(4, len(shown)))
+    _write_bytes(folder / "gallery.png", grid.png)
+    _write_bytes(folder / "components.json",
+                 (json.dumps([_component_summary(c) for c in comps], indent=1) + "\n").encode())
+    for stale in folder.glob("rank*_dim*.*"):   # left by an earlier run with other K (replaced with --force)
+        if stale.name not in written and stale.suffix in (".obj", ".png"):
+            stale.unlink()
+    return comps
+
+
+def _component_summary(c) -> dict:
+    return {"rank": c.rank, "index": c.index, "distance": c.distance, "center": c.center, "extreme": c.extreme,
+            "latent_value": float(c.latent[c.index]), "reference_value": float(c.reference_latent[c.index])}
+
+
+def _save_model(model, codes, out: Path) -> None:
+    model.save(out / MODEL_FILE, overwrite=True)   # Model.save writes a temporary file and renames it
+    if getattr(model, "train_codes", None) is None:
+        buffer = _npy_bytes(np.asarray(codes, np.float64))
+        _write_bytes(out / CODES_FILE, buffer)
+
+
+def _npy_bytes(array) -> bytes:
+    import io as _io
+    buffer = _io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def _load_model(path: Path):
+    from . import model as mm
+    if path.is_dir():
+        path = path / MODEL_FILE
+    return mm.Model.load(path)
+
+
+def _load_codes(model, model_path: Path) -> np.ndarray:
+    codes = getattr(model, "train_codes", None)
+    if codes is not None:
+        return np.asarray(codes)
+    folder = model_path if model_path.is_dir() else model_path.parent
+    path = folder / CODES_FILE
+    if not path.is_file():
+        raise MeshError(f"{path}: missing; the training codes of {model_path} (written by `meshae fit`) are needed "
+                        "for the components' ranges")
+    try:
+        codes = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise MeshError(f"{path}: not a readable codes file: {err}") from None
+    if codes.ndim != 2 or codes.shape[1] != model.n_components or not np.isfinite(codes).all():
+        raise MeshError(f"{path}: codes of shape {codes.shape} do not belong to {model_path} "
+                        f"(K = {model.n_components})")
+    return codes
+
+
+def _check_model_mesh(model, n_verts: int, faces: np.ndarray, where) -> None:
+    if n_verts != model.n_verts or faces.shape != model.faces.shape or not np.array_equal(faces, model.faces):
+        raise MeshError(f"{where}: the model was trained on another mesh (V={model.n_verts}, F={len(model.faces)}); "
+                        f"this one has V={n_verts}, F={len(faces)}" + (", same sizes but other faces"
+                        if n_verts == model.n_verts and faces.shape == model.faces.shape else ""))
+
+
+def _data_arg(data):
+    return data[0] if len(data) == 1 else [Path(d) for d in data]
+
+
+def _input_files(data) -> list[Path]:
+    """The mesh files DATA names, in order: a folder's mesh files (natural order, its rest file included), a
+    glob's matches, or the files given."""
+    from . import io
+    if len(data) == 1 and Path(data[0]).is_dir():
+        folder = Path(data[0])
+        files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in io.MESH_EXTENSIONS
+                 and not p.name.startswith(".")]
+        if not files:
+            raise MeshError(f"{folder}: no mesh files (.obj, .ply, .off) in this folder")
+        return sorted(files, key=io._natural_key)
+    out = []
+    for d in data:
+        matches = (sorted((Path(p) for p in glob.glob(str(d))), key=io._natural_key) if glob.has_magic(str(d))
+                   else [Path(d)])
+        if not matches:
+            raise MeshError(f"{d}: no files match this pattern")
+        for p in matches:
+            if not p.is_file():
+                raise MeshError(f"{p}: no such file")
+        out += matches
+    return out
+
+
+def _check_fresh(folder: Path, force: bool) -> Path:
+    """Refuse an output folder that holds anything (unless ``force``); it is created when the first file is."""
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"{folder} exists and is not a folder")
+    if folder.is_dir() and any(folder.iterdir()) and not force:
+        raise FileExistsError(f"{folder} exists and is not empty; pass --force to replace what is in it")
+    return folder
+
+
+def _output_folder(folder: Path, targets, force: bool, inputs=()) -> Path:
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"{folder} exists and is not a folder")
+    sources = {os.path.realpath(p) for p in inputs}
+    for t in targets:
+        if os.path.realpath(t) in sources:
+            raise FileExistsError(f"{t} is an input file; write the reconstructions to another folder")
+        if t.exists() and not force:
+            raise FileExistsError(f"{t} exists; pass --force to replace it")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _check_extension(path: Path) -> str:
+    fmt = path.suffix.lower().lstrip(".")
+    if fmt not in ("obj", "ply", "off"):
+        raise ValueError(f"{path}: the mesh format is chosen by the extension: .obj, .ply or .off")
+    return fmt
+
+
+def _write_mesh(path: Path, verts, faces) -> None:
+    """One mesh file (format by extension), with meshae.io's exact float64 writers, atomically."""
+    from . import io
+    fmt = _check_extension(path)
+    encode = {"obj": io._obj_bytes, "off": io._off_bytes, "ply": io._ply_bytes}[fmt]
+    faces = np.asarray(faces, np.int64)
+    _write_bytes(path, encode(np.asarray(verts, np.float64), faces, io._faces_block(fmt, faces)))
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, then rename: never a truncated ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(temp, path)
+    except BaseException:
+        if os.path.exists(temp):
+            os.unlink(temp)
+        raise
+
+
+def _progress(items, desc: str, quiet: bool):
+    from tqdm.auto import tqdm
+    return tqdm(items, desc=desc, disable=quiet, leave=False)
+
+
+def _say(args, text: str) -> None:
+    if not args.quiet:
+        print(text, file=sys.stderr)
+
+
+__all__ = ["align", "build_parser", "main", "rigid_transforms"]

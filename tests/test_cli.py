@@ -1,0 +1,266 @@
+"""meshae.cli: every subcommand on a small data_gen sequence written to disk, run in-process through
+``meshae.cli.main(argv)``; outputs checked against the library (model, components, synthesis, E_rms); user
+errors give exit status 2 and one line on stderr; nothing is overwritten without --force; Procrustes alignment
+against a closed form; one real ``python -m meshae --help``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import data_gen
+from meshae import analysis, cli, io, metrics, synthesis
+from meshae import model as mm
+
+K = 4
+
+
+@pytest.fixture(scope="module")
+def bar():
+    return data_gen.twisting_bar(n_verts=200, n_frames=10)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory, bar):
+    folder = tmp_path_factory.mktemp("bar")
+    io.save_sequence(folder, bar)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory, data_dir):
+    out = tmp_path_factory.mktemp("fit") / "run"
+    code = cli.main(["fit", str(data_dir), "--components", str(K), "--out", str(out), "--steps", "40",
+                     "--test-every", "3", "--quiet"])
+    assert code == 0
+    return out
+
+
+def run_user_error(capsys, argv, match):
+    code = cli.main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert match in lines[0], lines[0]
+    return lines[0]
+
+
+def component_meshes(folder):
+    files = sorted(folder.glob("rank*_dim*.obj"))
+    return {int(f.stem.split("_dim")[1]): io.load_sequence(f).frames[0] for f in files}, files
+
+
+# --- fit ------------------------------------------------------------------------------------------------------
+
+def test_fit_writes_model_codes_report_and_ranked_components(fitted, bar):
+    model = mm.Model.load(fitted / "model.npz", reference=bar)
+    assert model.n_components == K and len(model.history["total"]) == 40
+    report = json.loads((fitted / "report.json").read_text())
+    assert report["test"] == [2, 5, 8] and report["train"] == [0, 1, 3, 4, 6, 7, 9]
+    assert report["settings"]["n_components"] == K and report["loss"]["total"]["last"] > 0
+    train, test = np.array(report["train"]), np.array(report["test"])
+    codes = np.load(fitted / "codes.npy") if (fitted / "codes.npy").exists() else model.train_codes
+    np.testing.assert_allclose(codes, model.encode(bar.frames[train]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(report["e_rms"]["train"], metrics.e_rms(bar.frames[train],
+                               model.reconstruct(bar.frames[train])), rtol=1e-12)
+    np.testing.assert_allclose(report["e_rms"]["test"], metrics.e_rms(bar.frames[test],
+                               model.reconstruct(bar.frames[test])), rtol=1e-12)
+    # the component meshes are the library's components around the reference mesh, ranked
+    comps = analysis.components(model, reference=model.encode(model.rest)[0], codes=codes)
+    meshes, files = component_meshes(fitted / "components")
+    assert [f.name for f in files] == [f"rank{c.rank:02d}_dim{c.index}.obj" for c in comps]
+    for c in comps:
+        np.testing.assert_array_equal(meshes[c.index], c.positions)
+        assert (fitted / "components" / f"rank{c.rank:02d}_dim{c.index}.png").read_bytes()[:4] == b"\x89PNG"
+    assert (fitted / "components" / "gallery.png").exists()
+    listed = json.loads((fitted / "components" / "components.json").read_text())
+    assert [d["index"] for d in listed] == [c.index for c in comps]
+    assert not list(fitted.rglob(".*.tmp")) and not list(fitted.rglob("*.tmp.npz"))
+
+
+def test_fit_refuses_an_existing_output_unless_forced(capsys, fitted, data_dir):
+    before = (fitted / "model.npz").read_bytes()
+    argv = ["fit", str(data_dir), "-K", "2", "--out", str(fitted), "--steps", "2", "--quiet"]
+    run_user_error(capsys, argv, "not empty")
+    assert (fitted / "model.npz").read_bytes() == before
+
+
+def test_fit_force_replaces_and_cleans_stale_components(tmp_path, data_dir):
+    out = tmp_path / "run"
+    assert cli.main(["fit", str(data_dir), "-K", "3", "--out", str(out), "--steps", "2", "--quiet"]) == 0
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "2", "--quiet",
+                     "--force", "--train-every", "2"]) == 0
+    assert mm.Model.load(out / "model.npz").n_components == 2
+    assert len(list((out / "components").glob("rank*.obj"))) == 2
+    assert json.loads((out / "report.json").read_text())["train"] == [0, 2, 4, 6, 8]
+
+
+def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
+    out = str(tmp_path / "o")
+    run_user_error(capsys, ["fit", str(tmp_path / "nowhere"), "-K", "2", "--out", out], "no such file")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "0", "--out", out], "must be >= 1")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "x", "--out", out], "not an integer")
+    run_user_error(capsys, ["fit", str(data_dir), "--out", out], "required")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-every", "1"],
+                   "at least 2")
+    other = data_gen.bumps(n_verts=200, n_frames=1)
+    mixed = tmp_path / "mixed"
+    io.save_sequence(mixed, other)
+    run_user_error(capsys, ["fit", str(data_dir / "frame_0000.obj"), str(mixed / "frame_0000.obj"), "-K", "2",
+                            "--out", out], "frame_0000.obj")
+    assert not (tmp_path / "o").exists()
+
+
+# --- reconstruct ----------------------------------------------------------------------------------------------
+
+def test_reconstruct_writes_each_input_under_its_name(fitted, data_dir, bar, tmp_path):
+    out = tmp_path / "recon"
+    assert cli.main(["reconstruct", "--model", str(fitted / "model.npz"), str(data_dir), "--out", str(out),
+                     "--quiet"]) == 0
+    names = sorted(p.name for p in data_dir.glob("*.obj"))
+    assert sorted(p.name for p in out.iterdir()) == names
+    model = mm.Model.load(fitted / "model.npz")
+    expected = model.reconstruct(bar.frames[3])[0]
+    expected += bar.frames[3].mean(axis=0) - expected.mean(axis=0)
+    got = io.load_sequence(out / "frame_0003.obj").frames[0]
+    # float32 network: a batch of 11 and a batch of 1 differ by ~1e-8 here (the bar is ~1 unit long)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+def test_reconstruct_with_align_is_equivariant_under_rigid_motions(fitted, bar, tmp_path):
+    """With --align, a rigidly moved input gives the same reconstruction, moved the same way."""
+    R, t = rotation(np.array([0.3, -1.0, 0.5]), 2.0), np.array([1.0, -2.0, 0.5])
+    for name, frame in (("plain", bar.frames[4]), ("moved", bar.frames[4] @ R.T + t)):
+        io.save_sequence(tmp_path / name, type(bar)(name, bar.faces, bar.rest, frame[None]))
+        assert cli.main(["reconstruct", "--model", str(fitted), str(tmp_path / name / "frame_0000.obj"),
+                         "--out", str(tmp_path / f"out_{name}"), "--align", "--quiet"]) == 0
+    plain, moved = (io.load_sequence(tmp_path / f"out_{n}" / "frame_0000.obj").frames[0] for n in ("plain", "moved"))
+    np.testing.assert_allclose(moved, plain @ R.T + t, rtol=0, atol=1e-5)
+    assert np.abs(plain - bar.frames[4]).max() < 10 * np.abs(bar.frames[4] - bar.frames[4].mean(0)).max()
+
+
+def test_reconstruct_user_errors(capsys, fitted, data_dir, tmp_path):
+    other = tmp_path / "other"
+    io.save_sequence(other, data_gen.bumps(n_verts=200, n_frames=2))
+    run_user_error(capsys, ["reconstruct", "--model", str(fitted / "model.npz"), str(other), "--out",
+                            str(tmp_path / "r")], "another mesh")
+    run_user_error(capsys, ["reconstruct", "--model", str(fitted / "model.npz"), str(data_dir), "--out",
+                            str(data_dir), "--force"], "is an input file")
+    run_user_error(capsys, ["reconstruct", "--model", str(tmp_path / "none.npz"), str(data_dir), "--out",
+                            str(tmp_path / "r")], "no such model file")
+    (tmp_path / "r2").mkdir()
+    (tmp_path / "r2" / "frame_0001.obj").write_text("mine")
+    run_user_error(capsys, ["reconstruct", "--model", str(fitted / "model.npz"), str(data_dir), "--out",
+                            str(tmp_path / "r2")], "exists")
+    assert (tmp_path / "r2" / "frame_0001.obj").read_text() == "mine"
+
+
+# --- synthesize and components --------------------------------------------------------------------------------
+
+def test_synthesize_is_eq9_of_the_library(fitted, tmp_path):
+    model = mm.Model.load(fitted / "model.npz")
+    codes = np.load(fitted / "codes.npy") if (fitted / "codes.npy").exists() else model.train_codes
+    out, png = tmp_path / "new.obj", tmp_path / "new.png"
+    assert cli.main(["synthesize", "--model", str(fitted / "model.npz"), "--weights", "1=1.0, 3=0.5",
+                     "--out", str(out), "--png", str(png), "--quiet"]) == 0
+    expected = synthesis.synthesize(model, {1: 1.0, 3: 0.5}, codes=codes, reference=model.encode(model.rest)[0])
+    np.testing.assert_array_equal(io.load_sequence(out).frames[0], expected.positions)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    ply = tmp_path / "new.ply"
+    assert cli.main(["synthesize", "--model", str(fitted), "--weights", "0=0", "--out", str(ply), "--quiet"]) == 0
+    ref = synthesis.synthesize(model, {}, codes=codes, reference=model.encode(model.rest)[0])
+    np.testing.assert_array_equal(io.load_sequence(ply).frames[0], ref.positions)
+
+
+def test_synthesize_user_errors(capsys, fitted, tmp_path):
+    base = ["synthesize", "--model", str(fitted / "model.npz"), "--out", str(tmp_path / "s.obj")]
+    run_user_error(capsys, base + ["--weights", f"{K}=1.0"], f"no component {K}")
+    run_user_error(capsys, base + ["--weights", "1:1.0"], "INDEX=WEIGHT")
+    run_user_error(capsys, base + ["--weights", "1=nan"], "finite")
+    run_user_error(capsys, base + ["--weights", "1=1,1=2"], "twice")
+    run_user_error(capsys, ["synthesize", "--model", str(fitted), "--out", str(tmp_path / "s.stl"),
+                            "--weights", "1=1"], ".obj, .ply or .off")
+    (tmp_path / "s.obj").write_text("mine")
+    run_user_error(capsys, base + ["--weights", "1=1.0"], "exists")
+    assert (tmp_path / "s.obj").read_text() == "mine"
+    lonely = tmp_path / "lonely"   # a model file without training codes, and no codes.npy beside it
+    lonely.mkdir()
+    model = mm.Model.load(fitted / "model.npz")
+    if getattr(model, "train_codes", None) is not None:
+        model.train_codes = None
+    model.save(lonely / "model.npz")
+    run_user_error(capsys, ["synthesize", "--model", str(lonely / "model.npz"), "--weights", "1=1",
+                            "--out", str(tmp_path / "t.obj")], "codes.npy")
+
+
+def test_components_rerenders_the_gallery(fitted, tmp_path, capsys):
+    out = tmp_path / "gallery"
+    assert cli.main(["components", "--model", str(fitted / "model.npz"), "--out", str(out), "--quiet"]) == 0
+    first, files = component_meshes(out)
+    again, files_fit = component_meshes(fitted / "components")
+    assert [f.name for f in files] == [f.name for f in files_fit]
+    for i in first:
+        np.testing.assert_array_equal(first[i], again[i])
+    assert (out / "gallery.png").exists() and len(list(out.glob("rank*.png"))) == K
+    run_user_error(capsys, ["components", "--model", str(fitted / "model.npz"), "--out", str(out)], "not empty")
+
+
+# --- pieces ---------------------------------------------------------------------------------------------------
+
+def rotation(axis, angle):
+    a = axis / np.linalg.norm(axis)
+    W = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * W + (1 - np.cos(angle)) * W @ W
+
+
+def test_align_recovers_rigid_motions_exactly(bar):
+    rng = np.random.default_rng(1)
+    Rs = np.stack([rotation(rng.normal(size=3), a) for a in (0.1, 2.0, 3.1, -2.5)])
+    ts = rng.normal(size=(4, 3))
+    frames = bar.frames[:4]
+    moved = np.einsum("nij,nvj->nvi", Rs, frames - bar.rest.mean(axis=0)) + ts[:, None]
+    R, t = cli.rigid_transforms(moved, bar.rest)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, rtol=1e-13)
+    np.testing.assert_allclose(cli.align(moved[:1], frames[0]), frames[:1], atol=1e-12)
+    # each frame aligned onto the rest: the same as aligning the unmoved frame (the motion is removed)
+    np.testing.assert_allclose(cli.align(moved, bar.rest), cli.align(frames, bar.rest), atol=1e-12)
+    # a mirror image is not a rotation: the best proper rotation leaves a residual
+    mirrored = bar.rest * np.array([-1.0, 1.0, 1.0])
+    R, _ = cli.rigid_transforms(mirrored[None], bar.rest)
+    assert np.linalg.det(R[0]) > 0
+
+
+def test_write_is_atomic(tmp_path, monkeypatch):
+    target = tmp_path / "model.npz"
+    target.write_bytes(b"old")
+
+    def interrupted(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli.os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        cli._write_bytes(target, b"new contents")
+    assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["model.npz"]
+
+
+@pytest.mark.parametrize("command", ["fit", "reconstruct", "synthesize", "components"])
+def test_every_subcommand_has_help(capsys, command):
+    assert cli.main([command, "--help"]) == 0
+    assert f"usage: meshae {command}" in capsys.readouterr().out
+
+
+def test_no_command_prints_help_and_fails(capsys):
+    assert cli.main([]) == 2
+    assert "COMMAND" in capsys.readouterr().out
+
+
+def test_python_dash_m_meshae_help():
+    done = subprocess.run([sys.executable, "-m", "meshae", "--help"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    for command in ("fit", "reconstruct", "synthesize", "components"):
+        assert command in done.stdout
