@@ -178,6 +178,12 @@ def test_localization_invariances_and_dead_components():
     np.testing.assert_allclose(relabelled.scores, loc.scores, rtol=1e-14)
     assert (loc.fractions[4] == 0).all() and (loc.scores[4] == 0).all()
     assert 0 <= loc.scores.min() and loc.scores.max() <= 1
+    # any method's strengths as a (C, V) array: the same table, indices 0..C-1
+    as_array = analysis.localization(np.stack([c.strength for c in comps]), parts)
+    np.testing.assert_array_equal(as_array.fractions, loc.fractions)
+    assert as_array.component_indices == tuple(range(5))
+    with pytest.raises(ValueError, match="non-negative"):
+        analysis.localization(-np.ones((2, V)), parts)
 
 
 def test_localization_bad_input():

@@ -141,3 +141,32 @@ def test_splocs_rejects_impossible_sizes():
         SPLOCS().reconstruct(seq.frames)
     with pytest.raises(ValueError):
         SPLOCS(space="edges")
+
+
+def test_principal_features_decode_to_the_same_gradients_but_jump_past_180_degrees():
+    seq = data_gen.twisting_bar(n_verts=200, n_frames=24, seed=0)     # 12.5 degrees more twist per frame
+    naive = acap.principal_features(seq.rest, seq.frames, seq.faces)
+    good = acap.features(seq.rest, seq.frames, seq.faces)
+    # same deformation gradients (exp of any representative is the same R), so the same reconstruction
+    np.testing.assert_allclose(acap.gradients_from_features(naive), acap.gradients_from_features(good), atol=1e-9)
+    assert np.all(np.linalg.norm(naive[..., :3], axis=-1) <= np.pi + 1e-12)
+    # the consistent field moves smoothly between frames (measured 0.70 rad at most); the principal one jumps by
+    # nearly 2 pi where a vertex's angle crosses 180 degrees (measured 6.15)
+    assert acap.frame_jumps(good).max() < 1.0
+    assert acap.frame_jumps(naive).max() > 2 * np.pi - 0.5
+
+
+def test_naive_acap_equals_consistent_pca_below_180_degrees_and_breaks_past_it():
+    mild = data_gen.twisting_bar(n_verts=200, n_frames=12, seed=0, max_twist_deg=120.0)
+    train, test = mild.subset(slice(0, None, 2)), mild.frames[1::2]
+    naive, good = baselines.NaiveACAP().fit(train, 3), baselines.PCA(space="acap").fit(train, 3)
+    np.testing.assert_allclose(naive.components, good.components, atol=1e-9)
+    np.testing.assert_allclose(naive.reconstruct(test), good.reconstruct(test), atol=1e-9)
+
+    seq = data_gen.twisting_bar(n_verts=200, n_frames=24, seed=0)          # 300 degrees
+    train, test = seq.subset(slice(0, None, 2)), seq.frames[1::2]
+    e_naive = metrics.e_rms(test, baselines.NaiveACAP().fit(train, 4).reconstruct(test))
+    e_good = metrics.e_rms(test, baselines.PCA(space="acap").fit(train, 4).reconstruct(test))
+    assert e_naive > 5 * e_good, (e_naive, e_good)
+    with pytest.raises(ValueError, match="NaiveACAP"):
+        baselines.NaiveACAP(consistent=True)

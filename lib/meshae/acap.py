@@ -67,10 +67,9 @@ __all__ = [
     "FeatureScaler", "ReconstructionSolver", "RestGeometry", "axis_angle", "bfs_levels", "check_frames",
     "check_rest_mesh", "colour_classes", "consistency_objective", "consistent_rotation_vectors", "edge_classes",
     "deformation_gradients", "edge_weights", "features", "features_from_gradients", "frame_jumps",
-    "gradient_rhs", "gradients_from_features", "laplacian", "nearest_representative", "polar", "propagate",
-    "reconstruct", "reconstruction_rhs", "reconstruction_solver", "refine", "rest_geometry", "rhs_operator",
-    "rotation_exp",
-    "rotation_log", "vertex_normals",
+    "gradient_rhs", "gradients_from_features", "laplacian", "nearest_representative", "polar", "principal_features",
+    "propagate", "reconstruct", "reconstruction_rhs", "reconstruction_solver", "refine", "rest_geometry",
+    "rhs_operator", "rotation_exp", "rotation_log", "vertex_normals",
 ]
 
 #: Names of the 9 feature channels, in order.
@@ -138,6 +137,22 @@ def features(rest: np.ndarray, frames: np.ndarray, faces: np.ndarray, weights: s
     T = deformation_gradients(rest, frames, faces, weights, normal_weight, geometry=geometry)
     return features_from_gradients(T, faces if geometry is None else geometry.faces, root=root, refine=refine,
                                    sequence=sequence, return_info=return_info)
+
+
+def principal_features(rest: np.ndarray, frames: np.ndarray, faces: np.ndarray, weights: str = DEFAULT_WEIGHTS,
+                       normal_weight: float = 1.0, geometry: RestGeometry | None = None) -> np.ndarray:
+    """The 9-D feature *without* axis-angle consistency, (N, V, 9) float64: what Section 3's consistency fixes.
+
+    As :func:`features`, except that every vertex keeps the principal rotation vector of its R_{m,i}
+    (:func:`rotation_log`, angle in [0, pi]). It decodes to the same positions (exp of any representative is
+    the same R), but where a rotation passes 180 degrees its vector jumps from about pi w to about -pi w,
+    between neighbouring vertices and between frames, so linear combinations of such features (a basis, an
+    average, an interpolation) mix opposite vectors. A baseline (``meshae.baselines.NaiveACAP``) and notebook 02
+    use it to show what breaks.
+    """
+    T = deformation_gradients(rest, frames, faces, weights, normal_weight, geometry=geometry)
+    R, S = polar(T)
+    return np.concatenate([rotation_log(R), S[..., _ROWS, _COLS]], axis=-1)
 
 
 def gradients_from_features(feats: np.ndarray) -> np.ndarray:

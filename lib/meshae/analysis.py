@@ -203,15 +203,24 @@ def localization(comps, parts: dict) -> Localization:
     but it covers only part of the shoulder's, so its score is higher for the elbow. A component covering the
     whole arm scores highest for the shoulder. Dead components (zero strength) have fraction and score 0.
 
-    Parameters: ``comps`` a list of :class:`Component` (any order); ``parts`` {name: (V,) bool}, non-empty.
+    Parameters: ``comps`` a list of :class:`Component` (any order), or a (C, V) array of non-negative
+    per-vertex strengths (any method's components, e.g. the per-vertex norm of a linear basis; their indices are
+    then 0..C-1); ``parts`` {name: (V,) bool}, non-empty.
     """
     if not parts:
         raise ValueError("localization needs at least one ground-truth part (the dataset has none)")
-    if not comps:
+    if isinstance(comps, np.ndarray):
+        S = np.asarray(comps, np.float64)
+        if S.ndim != 2 or not np.isfinite(S).all() or (S < 0).any():
+            raise ValueError(f"strengths must be a finite non-negative (C, V) array, got shape {S.shape}")
+        index = tuple(range(len(S)))
+    else:
+        S = np.stack([c.strength for c in comps]) if len(comps) else np.zeros((0, 0))   # (C, V)
+        index = tuple(c.index for c in comps)
+    if not len(S):
         raise ValueError("localization needs at least one component")
     names = tuple(parts)
     masks = np.stack([np.asarray(parts[p], bool) for p in names])            # (P, V)
-    S = np.stack([c.strength for c in comps])                                 # (C, V)
     if masks.shape[1] != S.shape[1]:
         raise ValueError(f"parts have {masks.shape[1]} vertices but the components {S.shape[1]}")
     empty = [p for p, m in zip(names, masks) if not m.any()]
@@ -225,7 +234,6 @@ def localization(comps, parts: dict) -> Localization:
     inside = t @ masks.T
     outside = t.sum(axis=1, keepdims=True) - inside
     scores = inside / (masks.sum(axis=1)[None] + outside)
-    index = tuple(c.index for c in comps)
     by_part = {}
     for k, p in enumerate(names):
         c = int(np.argmax(scores[:, k]))

@@ -2,7 +2,9 @@
 
 :class:`PCA`: principal components of the training shapes, either of their vertex positions (the linear
 model SPLOCS and Bernard et al. sparsify) or of their ACAP features (a linear basis in the autoencoder's own
-feature space, reconstructed through :func:`meshae.acap.reconstruct`).
+feature space, reconstructed through :func:`meshae.acap.reconstruct`). :class:`NaiveACAP` is the same linear
+basis on the feature *without* axis-angle consistency (:func:`meshae.acap.principal_features`): the
+deformation-gradient variant that shows what breaks past 180 degrees.
 
 :class:`SPLOCS`: sparse localized deformation components (Neumann et al. 2013; the algorithm is in
 ``meshae._splocs``), on vertex positions (the paper's "Neumann et al.") or on ACAP features (its "SPLOCS
@@ -30,11 +32,13 @@ class PCA:
     the default) or unscaled, and back to positions through the ACAP reconstruction.
 
     After :meth:`fit`: ``mean`` (V, c) and ``components`` (K, V, c) (orthonormal rows as vectors of length
-    cV, c = 3 or 9; ordered by decreasing variance), ``singular_values`` (K,).
+    cV, c = 3 or 9; ordered by decreasing variance), ``singular_values`` (K,). ``consistent=False`` replaces
+    the consistent rotation vectors by the principal ones (see :class:`NaiveACAP`).
     """
 
     space: str = "positions"
     scaled: bool = True
+    consistent: bool = True
     weights: str = acap.DEFAULT_WEIGHTS
     mean: np.ndarray | None = field(default=None, repr=False)
     components: np.ndarray | None = field(default=None, repr=False)
@@ -67,8 +71,7 @@ class PCA:
         if self.space == "positions":
             Y = seq.frames
         else:
-            feats = (acap.features(seq.rest, seq.frames, seq.faces, weights=self.weights) if features is None
-                     else features)
+            feats = self._features(seq.rest, seq.frames, seq.faces) if features is None else features
             feats = _check_features(feats, seq.n_verts, "PCA.fit: training features")
             if self.scaled:
                 self._cache["scaler"] = acap.FeatureScaler().fit(feats)
@@ -96,8 +99,12 @@ class PCA:
         acap.check_frames(frames, len(rest))
         if self.space == "positions":
             return frames
-        feats = acap.features(rest, frames, faces, weights=self.weights)
+        feats = self._features(rest, frames, faces)
         return self._cache["scaler"].transform(feats) if self.scaled else feats
+
+    def _features(self, rest, frames, faces):
+        compute = acap.features if self.consistent else acap.principal_features
+        return compute(rest, frames, faces, weights=self.weights)
 
     def project(self, frames) -> np.ndarray:
         """Least-squares weights W (N, K) of shapes (N, V, 3) on the components (orthonormal: a projection)."""
@@ -122,6 +129,27 @@ class PCA:
                                                                self.weights)
         feats = self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
         return self._cache["solver"](feats)
+
+
+@dataclass(eq=False)
+class NaiveACAP(PCA):
+    """PCA on the 9-D deformation feature *without* axis-angle consistency: each vertex keeps the principal
+    rotation vector of its R (angle in [0, pi], :func:`meshae.acap.principal_features`).
+
+    Everything else is :class:`PCA` with ``space="acap"``: the same scaling, basis and reconstruction solve.
+    Below 180 degrees the principal vectors are already consistent and it matches ``PCA(space="acap")``; past
+    180 degrees a vertex's vector flips from about pi w to about -pi w, the training features jump across the
+    mesh and along the sequence, and the linear basis has to spend components on the flips and blends opposite
+    vectors in between: the failure the consistency of Section 3 exists to prevent.
+    """
+
+    space: str = "acap"
+    consistent: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.space != "acap" or self.consistent:
+            raise ValueError("NaiveACAP is PCA on principal (inconsistent) ACAP features; for the others use PCA")
 
 
 #: The ACAP feature of an undeformed vertex: no rotation, S = I (channels r0 r1 r2 S00 S01 S02 S11 S12 S22).
