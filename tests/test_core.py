@@ -145,3 +145,15 @@ def test_assert_matches_library_passes_equal_and_fails_different(capsys):
         assert_matches_library(lambda x: x * (1 + 1e-8), lambda x: x, np.ones(3))
     with pytest.raises(AssertionError, match="shape"):
         assert_matches_library(lambda x: x[:2], lambda x: x, np.ones(3))
+
+
+def test_evaluation_sizes_sit_between_fast_and_full(monkeypatch):
+    assert config.EVALUATION_SIZES.keys() == config.FULL_SIZES.keys()
+    monkeypatch.delenv("MESHAE_FAST", raising=False)
+    for name, full in config.FULL_SIZES.items():
+        size = config.evaluation_size(name)
+        assert config.FAST_SIZES[name]["n_verts"] < size["n_verts"] <= full["n_verts"], name
+    monkeypatch.setenv("MESHAE_FAST", "1")
+    assert config.evaluation_size("flag") == config.FAST_SIZES["flag"]
+    with pytest.raises(KeyError, match="unknown dataset"):
+        config.evaluation_size("teapot")

@@ -119,9 +119,9 @@ class PCA:
         W = np.atleast_2d(np.asarray(W, np.float64))
         return self.mean + np.tensordot(W, self.components, axes=1)
 
-    def reconstruct(self, frames) -> np.ndarray:
-        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
-        Y = self.combine(self.project(frames))
+    def decode(self, W) -> np.ndarray:
+        """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
+        Y = self.combine(W)
         if self.space == "positions":
             return Y
         if "solver" not in self._cache:
@@ -129,6 +129,10 @@ class PCA:
                                                                self.weights)
         feats = self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
         return self._cache["solver"](feats)
+
+    def reconstruct(self, frames) -> np.ndarray:
+        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
+        return self.decode(self.project(frames))
 
 
 @dataclass(eq=False)
@@ -247,12 +251,16 @@ class SPLOCS:
         self._check_fitted()
         return _splocs.splocs_combine(self.result, W)
 
-    def reconstruct(self, frames) -> np.ndarray:
-        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
-        Y = self.combine(self.project(frames))
+    def decode(self, W) -> np.ndarray:
+        """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
+        Y = self.combine(W)
         if self.space == "positions":
             return Y
         if "solver" not in self._cache:
             self._cache["solver"] = acap.reconstruction_solver(self._cache["rest"], self._cache["faces"],
                                                                self.weights)
         return self._cache["solver"](Y)
+
+    def reconstruct(self, frames) -> np.ndarray:
+        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
+        return self.decode(self.project(frames))

@@ -29,6 +29,15 @@ FAST_SIZES = {
     "bumps": {"n_verts": 600, "n_frames": 20},
 }
 
+#: Sizes for notebook 09, which trains the autoencoder and five baselines some thirteen times: at full mode
+#: smaller than FULL_SIZES so that the whole course still runs in 20 minutes (fast mode uses FAST_SIZES).
+EVALUATION_SIZES = {
+    "twisting_bar": {"n_verts": 1200, "n_frames": 40},
+    "articulated": {"n_verts": 1500, "n_frames": 60},
+    "flag": {"n_verts": 1000, "n_frames": 60},
+    "bumps": {"n_verts": 1200, "n_frames": 40},
+}
+
 #: Training steps of the autoencoder (the authors ran 2000, full batch). Fast mode keeps all 2000: at
 #: 150 or 600 steps the autoencoder had not yet beaten even the mean training shape on held-out frames
 #: (notebook 06 measures it), and at fast sizes 2000 steps take well under a minute.
@@ -47,6 +56,15 @@ def fast_mode() -> bool:
 def dataset_size(name: str) -> dict:
     """``{"n_verts": ..., "n_frames": ...}`` for dataset ``name`` in the current mode."""
     table = FAST_SIZES if fast_mode() else FULL_SIZES
+    try:
+        return dict(table[name])
+    except KeyError:
+        raise KeyError(f"unknown dataset {name!r}; known: {sorted(table)}") from None
+
+
+def evaluation_size(name: str) -> dict:
+    """``{"n_verts": ..., "n_frames": ...}`` for dataset ``name`` in notebook 09's many-model evaluation."""
+    table = FAST_SIZES if fast_mode() else EVALUATION_SIZES
     try:
         return dict(table[name])
     except KeyError:
