@@ -11,7 +11,7 @@ KERNEL := meshae
 BUILD  := build
 NOTEBOOKS := $(sort $(wildcard notebooks/[0-9][0-9]_*.ipynb))
 
-.PHONY: install run test lint unit notebooks clean
+.PHONY: install run test lint unit notebooks assignments grade clean
 
 $(PY):
 	@$(PYTHON) -c 'import sys; sys.exit(None if sys.version_info >= (3, 11) else "meshae needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -50,6 +50,17 @@ run: install
 	  $(PY) -m jupyter nbconvert --to html --log-level=ERROR --output-dir $(BUILD) "$(BUILD)/$$(basename $$nb)"; \
 	done
 	@echo "executed notebooks and HTML copies are in $(abspath $(BUILD))/"
+
+# Student notebooks (solution regions blanked, outputs cleared) from notebooks/ into assignments/.
+assignments: install
+	rm -rf assignments
+	$(PY) -m meshae.assignments --out assignments notebooks
+
+# Grade a folder of submissions: make grade SUBMISSIONS=path/to/folder (writes grades.json).
+SUBMISSIONS ?= submissions
+grade: install
+	$(PY) -m meshae.grade $(SUBMISSIONS) --json --jobs 2 > grades.json; status=$$?; \
+	  echo "grades.json written (exit status $$status)"; [ $$status -ne 2 ]
 
 clean:
 	rm -rf $(BUILD) .pytest_cache .ruff_cache

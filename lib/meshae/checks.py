@@ -1,0 +1,703 @@
+"""The reference checks of the course's exercises: one definition, used by the grader and by the library's tests.
+
+Each exercise of the course (a function in a notebook whose body sits between ``### BEGIN SOLUTION`` and
+``### END SOLUTION``, see :mod:`meshae.assignments`) has an entry in :data:`EXERCISES`: the notebook it lives
+in, the name and signature of the function, the library function it must agree with (:attr:`Exercise.reference`,
+wrapped to the notebook's signature) and a few *checks*. A check takes a candidate function, calls it on small
+meshes built here (no dataset, nothing from ``data_gen``: a check runs in well under a second), and raises
+:class:`CheckFailed` with the expected and obtained values and the tolerance when the candidate is wrong.
+
+- ``tests/test_checks.py`` runs every check against :attr:`Exercise.reference` (so each check passes on correct
+  code) and against a deliberately wrong implementation (so each check can fail);
+- ``python -m meshae.grade`` runs the same checks on the functions a student wrote, inside a Jupyter kernel, via
+  :func:`run_exercise`, which returns a JSON-ready report.
+
+Tolerances are as tight as the arithmetic allows: about 1e-10 relative where the library computes in float64
+the same formula in another order, about 1e-5 where the library runs in JAX's float32 (Eq. 1, Lambda, Omega, the
+decoder), exact where nothing is computed (indices, codes copied from the training extremes).
+
+Adding an exercise: write its checks here (a function ``candidate -> None`` raising :class:`CheckFailed`), add an
+:class:`Exercise` to :data:`EXERCISES` whose ``name`` is the notebook's tag ``exercise:NAME``, and a wrong
+implementation to ``tests/test_checks.py``.
+"""
+
+from __future__ import annotations
+
+import traceback
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from . import acap, analysis, conv, mesh, sparsity, synthesis
+from . import model as mm
+
+
+class CheckFailed(AssertionError):
+    """A check's verdict on a wrong candidate: what was expected, what came back, within which tolerance."""
+
+    def __init__(self, message: str, expected=None, obtained=None, tolerance: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.expected = None if expected is None else str(expected)
+        self.obtained = None if obtained is None else str(obtained)
+        self.tolerance = tolerance
+
+    def as_dict(self) -> dict:
+        return {"message": self.message, "expected": self.expected, "obtained": self.obtained,
+                "tolerance": self.tolerance}
+
+
+@dataclass(frozen=True)
+class Check:
+    """One named check: ``run(candidate)`` returns None or raises :class:`CheckFailed`."""
+
+    name: str
+    run: Callable
+
+
+@dataclass(frozen=True)
+class Exercise:
+    """An exercise: the tag name, the notebook (its number), the function a student writes, its checks."""
+
+    name: str
+    notebook: str
+    function: str
+    signature: str
+    summary: str
+    reference: Callable
+    checks: tuple = field(default_factory=tuple)
+
+
+# --- comparing -----------------------------------------------------------------------------------------------
+
+def _fmt(value, limit: int = 160) -> str:
+    """A short printable form of a value (arrays: rounded, truncated)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray) and value.dtype.kind in "fc" and value.size:
+        text = np.array2string(value, precision=6, threshold=12, edgeitems=2, max_line_width=limit)
+    else:
+        text = repr(value.item() if isinstance(value, np.ndarray) and value.ndim == 0 else value)
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _array(obtained, what: str) -> np.ndarray:
+    try:
+        out = np.asarray(obtained, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise CheckFailed(f"{what}: the result is not an array of numbers ({err})",
+                          expected="an array of numbers", obtained=_fmt(obtained)) from None
+    return out
+
+
+def assert_close(obtained, expected, what: str, rtol: float, atol: float) -> None:
+    """Raise :class:`CheckFailed` unless ``|obtained - expected| <= atol + rtol |expected|`` everywhere."""
+    expected = np.asarray(expected, dtype=np.float64)
+    obtained = _array(obtained, what)
+    tolerance = f"|obtained - expected| <= {atol:.1e} + {rtol:.1e} |expected|"
+    if obtained.shape != expected.shape:
+        raise CheckFailed(f"{what}: wrong shape", expected=f"shape {expected.shape}",
+                          obtained=f"shape {obtained.shape}")
+    if not expected.size:
+        return
+    if not np.isfinite(obtained).all():
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(obtained))[0])
+        raise CheckFailed(f"{what}: non-finite value at index {idx}", expected=_fmt(expected[idx]),
+                          obtained=_fmt(obtained[idx]), tolerance=tolerance)
+    excess = np.abs(obtained - expected) - (atol + rtol * np.abs(expected))
+    if (excess > 0).any():
+        idx = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        idx = tuple(int(i) for i in idx)
+        n_bad = int((excess > 0).sum())
+        raise CheckFailed(f"{what}: {n_bad} of {excess.size} entries differ; the worst at index {idx}",
+                          expected=_fmt(expected[idx]) + (f"  (whole: {_fmt(expected)})" if expected.size > 1
+                                                          else ""),
+                          obtained=_fmt(obtained[idx]) + (f"  (whole: {_fmt(obtained)})" if obtained.size > 1
+                                                          else ""),
+                          tolerance=tolerance)
+
+
+def assert_equal(obtained, expected, what: str) -> None:
+    """Exact equality (indices, integer arrays)."""
+    expected = np.asarray(expected)
+    try:
+        obtained = np.asarray(obtained)
+    except (TypeError, ValueError):
+        raise CheckFailed(f"{what}: not an array", expected=_fmt(expected), obtained=_fmt(obtained)) from None
+    if obtained.shape != expected.shape or not np.array_equal(obtained, expected):
+        raise CheckFailed(f"{what}: differs", expected=_fmt(expected), obtained=_fmt(obtained),
+                          tolerance="exact")
+
+
+def _pair(result, what: str):
+    if not isinstance(result, (tuple, list)) or len(result) != 2:
+        raise CheckFailed(f"{what}: must return a pair (R, S)", expected="(R, S)",
+                          obtained=f"{type(result).__name__}" + (f" of length {len(result)}"
+                                                                  if isinstance(result, (tuple, list)) else ""))
+    return result
+
+
+# --- small meshes (built here, nothing from data_gen) --------------------------------------------------------
+
+def _sheet(nx: int = 7, ny: int = 6, jitter: float = 0.15, seed: int = 0):
+    """A flat jittered grid in the z = 0 plane, (verts, faces), alternating diagonals."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(0, 1, nx), np.linspace(0, 0.8, ny), indexing="ij")
+    verts = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    inner = ((x > 0) & (x < 1) & (y > 0) & (y < 0.8)).ravel()
+    verts[inner, :2] += jitter * rng.uniform(-1, 1, (inner.sum(), 2)) / max(nx, ny)
+    faces = []
+    for i in range(nx - 1):
+        for j in range(ny - 1):
+            a, b, c, d = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
+            faces += [[a, b, c], [a, c, d]] if (i + j) % 2 else [[a, b, d], [b, c, d]]
+    return verts, np.array(faces)
+
+
+def _tube(n_around: int = 8, n_along: int = 9, radius: float = 0.15):
+    """An open cylinder along x in [0, 1], (verts, faces)."""
+    t = np.linspace(0, 1, n_along)
+    phi = 2 * np.pi * np.arange(n_around) / n_around
+    verts = np.array([[x, radius * np.cos(p + 0.3 * k), radius * np.sin(p + 0.3 * k)]
+                      for k, x in enumerate(t) for p in phi])
+    faces = []
+    for k in range(n_along - 1):
+        for j in range(n_around):
+            a, b = k * n_around + j, k * n_around + (j + 1) % n_around
+            c, d = a + n_around, b + n_around
+            faces += [[a, b, d], [a, d, c]]
+    return verts, np.array(faces)
+
+
+def _icosphere(subdivisions: int = 1):
+    """The unit icosphere (42 vertices at 1 subdivision), (verts, faces)."""
+    phi = (1 + 5 ** 0.5) / 2
+    v = [[-1, phi, 0], [1, phi, 0], [-1, -phi, 0], [1, -phi, 0], [0, -1, phi], [0, 1, phi], [0, -1, -phi],
+         [0, 1, -phi], [phi, 0, -1], [phi, 0, 1], [-phi, 0, -1], [-phi, 0, 1]]
+    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6],
+         [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+         [8, 6, 7], [9, 8, 1]]
+    verts = [np.array(p, float) / np.linalg.norm(p) for p in v]
+    faces = f
+    for _ in range(subdivisions):
+        cache, new = {}, []
+
+        def mid(a, b, cache=cache):
+            key = (min(a, b), max(a, b))
+            if key not in cache:
+                m = verts[a] + verts[b]
+                verts.append(m / np.linalg.norm(m))
+                cache[key] = len(verts) - 1
+            return cache[key]
+
+        for a, b, c in faces:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        faces = new
+    return np.array(verts), np.array(faces)
+
+
+def _twist(verts, angles_deg, bend: float = 0.3):
+    """Frames of ``verts`` twisted about x by angle(x) = a x (one frame per angle a, degrees), and bent."""
+    out = []
+    for a in np.radians(np.atleast_1d(angles_deg)):
+        x = verts[:, 0]
+        c, s = np.cos(a * x), np.sin(a * x)
+        y = c * verts[:, 1] - s * verts[:, 2]
+        z = s * verts[:, 1] + c * verts[:, 2]
+        out.append(np.stack([x, y + bend * (a / np.pi) * x ** 2, z], axis=1))
+    return np.array(out)
+
+
+def _random_rotation(rng) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+# --- 01: deformation gradients --------------------------------------------------------------------------------
+
+def _dg_similarity(candidate):
+    rng = np.random.default_rng(1)
+    for label, (verts, faces) in (("icosphere", _icosphere(1)), ("flat sheet", _sheet())):
+        Q, s, t = _random_rotation(rng), 1.7, np.array([0.3, -2.0, 0.5])
+        moved = (s * verts @ Q.T + t)[None]
+        T = candidate(verts.copy(), moved.copy(), faces.copy())
+        expected = np.broadcast_to(s * Q, (1, len(verts), 3, 3))
+        assert_close(T, expected, f"T of a similarity s Q x + t on the {label} (every T_i must be s Q)",
+                     rtol=0, atol=1e-10 * s)
+
+
+def _dg_matches(candidate):
+    verts, faces = _tube()
+    frames = _twist(verts, [0, 120, 250])
+    expected = acap.deformation_gradients(verts, frames, faces)
+    assert_close(candidate(verts.copy(), frames.copy(), faces.copy()), expected,
+                 "T on a bent, twisted tube (3 frames) against meshae.acap.deformation_gradients", rtol=1e-10,
+                 atol=1e-12)
+
+
+def _dg_flat_affine(candidate):
+    verts, faces = _sheet()
+    M = np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]])
+    frames = np.array([verts @ M.T, _twist(verts, [200], bend=0.5)[0]])
+    expected = acap.deformation_gradients(verts, frames, faces)
+    assert_close(candidate(verts.copy(), frames.copy(), faces.copy()), expected,
+                 "T on a flat sheet (planar 1-rings: the normal row with the deformed length) against "
+                 "meshae.acap.deformation_gradients", rtol=1e-10, atol=1e-12)
+
+
+def _dg_normal_weight(candidate):
+    verts, faces = _icosphere(1)
+    M = np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]])
+    frames = (verts @ M.T)[None]
+    for nu in (0.25, 0.0):
+        expected = acap.deformation_gradients(verts, frames, faces, normal_weight=nu)
+        assert_close(candidate(verts.copy(), frames.copy(), faces.copy(), normal_weight=nu), expected,
+                     f"T of an affine map on the icosphere with normal_weight={nu}", rtol=1e-10, atol=1e-12)
+
+
+# --- 01: polar ------------------------------------------------------------------------------------------------
+
+def _polar_inputs():
+    rng = np.random.default_rng(2)
+    T = np.eye(3) + 0.4 * rng.normal(size=(40, 3, 3))
+    T[20:] = T[20:] @ np.diag([1.0, -1.0, 1.0])          # orientation-reversing
+    T[0] = np.eye(3)
+    T[1] = np.diag([2.0, 0.5, 1.0])
+    return T
+
+
+def _polar_properties(candidate):
+    T = _polar_inputs()
+    R, S = _pair(candidate(T.copy()), "polar(T)")
+    R, S = _array(R, "R"), _array(S, "S")
+    assert_close(np.linalg.det(R) if R.shape == T.shape else R, np.ones(len(T)),
+                 "det R (R must be a proper rotation, also where det T < 0)", rtol=0, atol=1e-12)
+    assert_close(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), T.shape), "R^T R", rtol=0, atol=1e-12)
+    assert_close(S, np.swapaxes(S, -1, -2), "S against S^T (S must be symmetric)", rtol=0, atol=1e-12)
+    assert_close(R @ S, T, "R S (must give back T)", rtol=0, atol=1e-12)
+
+
+def _polar_matches(candidate):
+    T = _polar_inputs()
+    R_e, S_e = acap.polar(T)
+    R, S = _pair(candidate(T.copy()), "polar(T)")
+    assert_close(R, R_e, "R against meshae.acap.polar (40 matrices, 20 of them orientation-reversing)",
+                 rtol=1e-10, atol=1e-12)
+    assert_close(S, S_e, "S against meshae.acap.polar", rtol=1e-10, atol=1e-12)
+
+
+def _polar_batched(candidate):
+    T = _polar_inputs()[:24].reshape(2, 4, 3, 3, 3)
+    R_e, S_e = acap.polar(T)
+    R, S = _pair(candidate(T.copy()), "polar(T) for T of shape (2, 4, 3, 3, 3)")
+    assert_close(R, R_e, "R for a (2, 4, 3, 3, 3) batch (any leading axes)", rtol=1e-10, atol=1e-12)
+    assert_close(S, S_e, "S for a (2, 4, 3, 3, 3) batch", rtol=1e-10, atol=1e-12)
+
+
+# --- 02: propagation ------------------------------------------------------------------------------------------
+
+def _rotation_field(twist_deg=(0, 100, 200, 300), two_parts: bool = False):
+    verts, faces = _tube(6, 10)
+    if two_parts:
+        verts = np.concatenate([verts, verts + [0, 1, 0]])
+        faces = np.concatenate([faces, faces + len(verts) // 2])
+    frames = _twist(verts, twist_deg, bend=0.0)
+    T = acap.deformation_gradients(verts, frames, faces)
+    R, _ = acap.polar(T)
+    rng = np.random.default_rng(3)
+    R = R @ acap.rotation_exp(rng.normal(scale=0.05, size=R.shape[:-1]))     # a little roughness
+    R[0] = np.eye(3)                                                          # frame 0: identity, free axis
+    w, theta, free = acap.axis_angle(acap.rotation_log(R))
+    graph = mesh.adjacency(faces, len(verts))
+    return w, theta, free, graph
+
+
+def _propagate_case(candidate, label, two_parts=False, **kw):
+    w, theta, free, graph = _rotation_field(two_parts=two_parts)
+    expected = acap.propagate(w, theta, free, graph, **kw)
+    obtained = candidate(w.copy(), theta.copy(), free.copy(), graph.copy(), **kw)
+    assert_close(obtained, expected, f"rotation vectors {label} against meshae.acap.propagate", rtol=1e-10,
+                 atol=1e-12)
+
+
+def _propagate_sequence(candidate):
+    _propagate_case(candidate, "of a tube twisted to 300 degrees (sequence=True: the root follows itself in "
+                    "time), root at the free end", root=59, sequence=True)
+
+
+def _propagate_unordered(candidate):
+    _propagate_case(candidate, "with sequence=False (the root principal in every frame), root at the free end", root=57,
+                    sequence=False)
+
+
+def _propagate_components(candidate):
+    _propagate_case(candidate, "on two separate tubes (one root per connected component)", two_parts=True,
+                    root=3, sequence=True)
+
+
+# --- 03: features, reconstruction -----------------------------------------------------------------------------
+
+def _features_rest(candidate):
+    verts, faces = _tube()
+    T = np.broadcast_to(np.eye(3), (2, len(verts), 3, 3)).copy()
+    expected = np.broadcast_to([0, 0, 0, 1, 0, 0, 1, 0, 1.0], (2, len(verts), 9))
+    assert_close(candidate(T, faces.copy()), expected, "features of T = I (the rest shape)", rtol=0, atol=1e-14)
+
+
+def _features_channels(candidate):
+    verts, faces = _tube()
+    rng = np.random.default_rng(4)
+    A = 0.2 * rng.normal(size=(1, len(verts), 3, 3))
+    S = np.eye(3) + 0.5 * (A + np.swapaxes(A, -1, -2))            # symmetric positive definite, no rotation
+    rows, cols = np.array(acap.S_INDEX).T
+    assert_close(candidate(S.copy(), faces.copy())[..., 3:], S[..., rows, cols],
+                 "channels 3-8 of a pure stretch T = S (order S00, S01, S02, S11, S12, S22)", rtol=0, atol=1e-12)
+
+
+def _features_matches(candidate):
+    verts, faces = _tube()
+    T = acap.deformation_gradients(verts, _twist(verts, [0, 90, 180, 270, 330]), faces)
+    assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
+                 "features of a tube twisted past 180 degrees (consistent rotation vectors) against "
+                 "meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
+
+
+def _rhs_inputs():
+    verts, faces = _icosphere(1)
+    geom = acap.rest_geometry(verts, faces)
+    rng = np.random.default_rng(5)
+    T = np.eye(3) + 0.3 * rng.normal(size=(3, len(verts), 3, 3))
+    return geom, T
+
+
+def _rhs_sums_to_zero(candidate):
+    geom, T = _rhs_inputs()
+    b = _array(candidate(geom, T.copy()), "b")
+    if b.shape != (len(T), geom.rest.shape[0], 3):
+        raise CheckFailed("b: wrong shape", expected=f"shape {(len(T), geom.rest.shape[0], 3)}",
+                          obtained=f"shape {b.shape}")
+    scale = np.abs(b).max()
+    assert_close(b.sum(axis=1), np.zeros((len(T), 3)), "the sum of b over the vertices (each pair adds "
+                 "+x to i and -x to j)", rtol=0, atol=1e-12 * max(scale, 1.0))
+
+
+def _rhs_identity(candidate):
+    geom, T = _rhs_inputs()
+    eye = np.broadcast_to(np.eye(3), T.shape).copy()
+    expected = np.broadcast_to(acap.laplacian(geom.W) @ geom.rest, (len(T),) + geom.rest.shape)
+    assert_close(candidate(geom, eye), expected, "b for T = I (must be L p, the rest Laplacian times the rest "
+                 "positions)", rtol=1e-10, atol=1e-12)
+
+
+def _rhs_matches(candidate):
+    geom, T = _rhs_inputs()
+    assert_close(candidate(geom, T.copy()), acap.reconstruction_rhs(geom, T),
+                 "b for random T against meshae.acap.reconstruction_rhs", rtol=1e-10, atol=1e-12)
+
+
+# --- 04: Eq. 1 ------------------------------------------------------------------------------------------------
+
+def _eq1_float64(params, faces, x):
+    """Eq. 1 in float64 numpy: x W_point^T + (D^-1 A x) W_neighbour^T + b."""
+    p = {k: np.asarray(v, np.float64) for k, v in params.items()}
+    A = mesh.adjacency(faces, x.shape[1])
+    M = (A.multiply(1.0 / np.asarray(A.sum(axis=1)))).tocsr()
+    mean = np.stack([M @ xb for xb in x])
+    return x @ p["w_point"].T + mean @ p["w_neighbour"].T + p["b"]
+
+
+def _conv_params(d_in=4, d_out=3, seed=6):
+    rng = np.random.default_rng(seed)
+    return {"w_point": rng.normal(size=(d_out, d_in)), "w_neighbour": rng.normal(size=(d_out, d_in)),
+            "b": rng.normal(size=d_out)}
+
+
+def _conv_mean(candidate):
+    verts, faces = _sheet(5, 4)
+    d = 3
+    params = {"w_point": np.zeros((d, d)), "w_neighbour": np.eye(d), "b": np.zeros(d)}
+    x = np.broadcast_to([[0.5, -2.0, 3.0]], (1, len(verts), d)).copy()
+    assert_close(candidate(params, faces.copy(), x), x, "W_point = 0, W_neighbour = I on a constant field (the "
+                 "neighbour term is the 1-ring *mean*: it must pass a constant through, boundary vertices too)",
+                 rtol=0, atol=1e-6)
+
+
+def _conv_matches(candidate):
+    for label, (verts, faces) in (("the icosphere (degrees 5 and 6)", _icosphere(1)),
+                                  ("a sheet with a boundary (degrees 2 to 6)", _sheet(5, 4))):
+        params = _conv_params()
+        x = np.random.default_rng(7).normal(size=(2, len(verts), 4))
+        expected = _eq1_float64(params, faces, x)
+        assert_close(candidate(params, faces.copy(), x.copy()), expected,
+                     f"Eq. 1 on {label}, 2 shapes, 4 -> 3 channels, against the float64 formula", rtol=1e-5,
+                     atol=1e-5 * np.abs(expected).max())
+
+
+def _conv_reference(params, faces, x):
+    op = conv.neighbour_mean_operator(faces, np.shape(x)[1])
+    return np.asarray(conv.conv(params, op, x), np.float64)
+
+
+# --- 05: Lambda and Omega -------------------------------------------------------------------------------------
+
+def _lambda_breakpoints(candidate):
+    d = np.array([0.0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1.0, np.inf])
+    assert_close(candidate(d.copy()), [0, 0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1],
+                 "Lambda at d = 0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1, inf (d_min = 0.2, d_max = 0.4)",
+                 rtol=0, atol=1e-6)
+
+
+def _lambda_range(candidate):
+    d = np.linspace(0, 1, 21).reshape(3, 7)
+    expected = np.clip((d - 0.1) / 0.4, 0, 1)
+    assert_close(candidate(d.copy(), d_min=0.1, d_max=0.5), expected,
+                 "Lambda of a (3, 7) array with d_min = 0.1, d_max = 0.5 (elementwise, shape kept)", rtol=0,
+                 atol=1e-6)
+
+
+def _omega_hand(candidate):
+    line_d = np.array([[0.0, 0.3, 1.0], [0.3, 0.0, 0.7], [1.0, 0.7, 0.0]])
+    lam = np.clip((line_d - 0.2) / 0.2, 0, 1)
+    C = np.array([[3.0, 4.0, 0.0, 1.0, 0.6, 0.8]])
+    assert_close(candidate(C.copy(), lam.copy()), 1.5, "Omega of notebook 05's hand example (V = 3, mu = 2, "
+                 "K = 1: 0 * 5 + 0.5 * 1 + 1 * 1)", rtol=0, atol=1e-6)
+    C2 = np.concatenate([C, C[:, [4, 5, 2, 3, 0, 1]]])        # second component: centre at vertex 2
+    # norms (1, 1, 5), centre 2, Lambda row at 2: (1, 1, 0) -> 2; the mean over k: (1.5 + 2) / 2
+    assert_close(candidate(C2.copy(), lam.copy()), 1.75, "Omega of two components (centres 0 and 2): the mean "
+                 "over k of sum_i Lambda_{i, c_k} ||C_k^i||", rtol=0, atol=1e-6)
+
+
+def _omega_matches(candidate):
+    verts, faces = _icosphere(1)
+    V, mu, K = len(verts), 9, 5
+    chord = np.linalg.norm(verts[:, None] - verts[None], axis=-1) / 2
+    lam = np.clip((chord - 0.2) / 0.2, 0, 1)
+    C = 0.02 * np.random.default_rng(8).normal(size=(K, mu * V))
+    expected = float(np.mean(np.sum(lam[np.argmax(np.linalg.norm(C.reshape(K, V, mu), axis=2), axis=1)]
+                                    * np.linalg.norm(C.reshape(K, V, mu), axis=2), axis=1)))
+    assert_close(candidate(C.copy(), lam.copy()), expected, "Omega of a random C (K = 5, V = 42, mu = 9) in "
+                 "float64", rtol=1e-5, atol=0)
+
+
+# --- 07: the component procedure ------------------------------------------------------------------------------
+
+def _small_model(K: int = 4, seed: int = 0):
+    """An untrained autoencoder on the 42-vertex icosphere (random weights, std 0.3) and random codes (8, K)."""
+    import jax  # jax is imported by meshae.model anyway
+
+    verts, faces = _icosphere(1)
+    frames = _twist(verts, [0, 40, 80, 120], bend=0.2)
+    feats = acap.features(verts, frames, faces)
+    scaler = acap.FeatureScaler().fit(feats)
+    params = mm.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
+    params = jax.tree_util.tree_map(np.asarray, params)
+    settings = {"n_components": K, "layers": 1, "weights": acap.DEFAULT_WEIGHTS}
+    model = mm.Model(rest=verts, faces=faces, scaler=scaler, params=params, settings=settings)
+    codes = np.random.default_rng(seed).normal(scale=2.0, size=(8, K))
+    return model, codes
+
+
+def _components_reference(model, codes, reference):
+    comps = analysis.components(model, reference, codes=codes)
+    return {"index": np.array([c.index for c in comps]), "latent": np.stack([c.latent for c in comps]),
+            "strength": np.stack([c.strength for c in comps]), "distance": np.array([c.distance for c in comps]),
+            "center": np.array([c.center for c in comps]), "positions": np.stack([c.positions for c in comps])}
+
+
+_MODEL_CACHE: dict = {}
+
+
+def _components_case(reference):
+    if reference not in _MODEL_CACHE:
+        model, codes = _small_model()
+        _MODEL_CACHE[reference] = (model, codes, _components_reference(model, codes, reference))
+    return _MODEL_CACHE[reference]
+
+
+def _components_result(candidate, reference):
+    model, codes, expected = _components_case(reference)
+    out = candidate(model, codes.copy(), reference)
+    if not isinstance(out, dict) or not set(expected) <= set(out):
+        raise CheckFailed("the result must be a dict with keys " + ", ".join(expected),
+                          expected=sorted(expected), obtained=sorted(out) if isinstance(out, dict) else _fmt(out))
+    return out, expected
+
+
+def _components_codes(candidate):
+    out, expected = _components_result(candidate, 0)
+    assert_equal(out["index"], expected["index"], "the latent dimensions, strongest first (by decreasing "
+                 "distance)")
+    assert_equal(out["latent"], expected["latent"], "the representative codes Z_ih (Z_r with entry i at the "
+                 "farther training extreme), strongest first")
+
+
+def _components_values(candidate):
+    out, expected = _components_result(candidate, 3)
+    assert_equal(out["index"], expected["index"], "the latent dimensions, strongest first (reference 3)")
+    assert_equal(out["center"], expected["center"], "the centres c_k of Eq. 6, strongest first")
+    assert_close(out["distance"], expected["distance"], "the distances ||X_ih - X_r|| (scaled features)",
+                 rtol=1e-5, atol=1e-6 * expected["distance"].max())
+    assert_close(out["strength"], expected["strength"], "the per-vertex strengths", rtol=1e-5,
+                 atol=1e-6 * expected["strength"].max())
+    assert_close(out["positions"], expected["positions"], "the representative shapes' positions", rtol=0,
+                 atol=1e-5)
+
+
+# --- 08: Eq. 9 ------------------------------------------------------------------------------------------------
+
+def _fake_components(K: int = 5, seed: int = 9):
+    rng = np.random.default_rng(seed)
+    z_r = rng.normal(size=K)
+    order = rng.permutation(K)                                   # rank order, not index order
+    comps = []
+    for rank, i in enumerate(order):
+        latent = z_r.copy()
+        latent[i] = z_r[i] + rng.choice([-1, 1]) * rng.uniform(1, 3)
+        comps.append(analysis.Component(index=int(i), rank=rank, positions=np.zeros((4, 3)), strength=np.zeros(4),
+                                        center=0, latent=latent, reference_latent=z_r, distance=float(K - rank),
+                                        extreme="max"))
+    return comps
+
+
+def _eq9_endpoints(candidate):
+    comps = _fake_components()
+    c = comps[1]
+    assert_close(candidate(comps, {c.index: 0.0}), c.reference_latent, "z_s for w = 0 (the reference's code Z_r)",
+                 rtol=1e-12, atol=1e-12)
+    assert_close(candidate(comps, {c.index: 1.0}), c.latent, f"z_s for w = 1 on component {c.index} (its "
+                 "representative code Z_ih)", rtol=1e-12, atol=1e-12)
+
+
+def _eq9_combination(candidate):
+    comps = _fake_components()
+    a, b, d = comps[0].index, comps[2].index, comps[4].index
+    for weights in ({a: 0.5, b: -1.0}, {a: 1.0, b: 1.0, d: 2.5}, {}):
+        assert_close(candidate(comps, dict(weights)), synthesis.synthesis_code(comps, weights),
+                     f"z_s for weights {weights} against meshae.synthesis.synthesis_code (named entries moved, the "
+                     "others at Z_r; components given in rank order)", rtol=1e-12, atol=1e-12)
+
+
+# --- the registry ---------------------------------------------------------------------------------------------
+
+EXERCISES: dict[str, Exercise] = {e.name: e for e in [
+    Exercise("deformation_gradients", "01", "deformation_gradients",
+             "deformation_gradients(rest, frames, faces, normal_weight=1.0, deformed_length=True)",
+             "T_{m,i} = B_{m,i} A_i^{-1} with the normal row, (N, V, 3, 3)",
+             lambda rest, frames, faces, normal_weight=1.0, **_: acap.deformation_gradients(
+                 rest, frames, faces, normal_weight=normal_weight),
+             (Check("a similarity comes back exactly", _dg_similarity),
+              Check("matches the library on a twisted tube", _dg_matches),
+              Check("planar 1-rings: the normal row", _dg_flat_affine),
+              Check("normal_weight is honoured", _dg_normal_weight))),
+    Exercise("polar", "01", "polar", "polar(T)", "T = R S, R a proper rotation, S symmetric; batched",
+             acap.polar,
+             (Check("R proper rotation, S symmetric, R S = T", _polar_properties),
+              Check("matches the library, reflections included", _polar_matches),
+              Check("any leading axes", _polar_batched))),
+    Exercise("propagate", "02", "propagate", "propagate(w, theta, free, graph, root=0, sequence=True)",
+             "breadth-first propagation of the 2 pi k representatives",
+             acap.propagate,
+             (Check("an animation twisted past 180 degrees", _propagate_sequence),
+              Check("unordered poses (sequence=False), another root", _propagate_unordered),
+              Check("one root per connected component", _propagate_components))),
+    Exercise("features", "03", "features_from_gradients", "features_from_gradients(T, faces)",
+             "the 9-D ACAP feature q = {r, s}, (N, V, 9)",
+             lambda T, faces: acap.features_from_gradients(T, faces),
+             (Check("the rest shape", _features_rest),
+              Check("channel order of S", _features_channels),
+              Check("matches the library past 180 degrees", _features_matches))),
+    Exercise("reconstruction_rhs", "03", "reconstruction_rhs", "reconstruction_rhs(geom, T)",
+             "b_i = sum_j c_ij (T_i + T_j)/2 (p_i - p_j), (N, V, 3)",
+             acap.reconstruction_rhs,
+             (Check("b sums to zero", _rhs_sums_to_zero),
+              Check("T = I gives L p", _rhs_identity),
+              Check("matches the library on random T", _rhs_matches))),
+    Exercise("convolution", "04", "eq1_loop", "eq1_loop(params, faces, x)",
+             "Eq. 1, y_i = W_point x_i + W_neighbour (1/D_i) sum_j x_{n_ij} + b, (B, V, d_out)",
+             _conv_reference,
+             (Check("the neighbour term is a mean", _conv_mean),
+              Check("matches Eq. 1 on irregular meshes", _conv_matches))),
+    Exercise("support_weights", "05", "support_weights", "support_weights(d, d_min=0.2, d_max=0.4)",
+             "Lambda of Eq. 5: 0 below d_min, 1 above d_max, linear between",
+             lambda d, d_min=0.2, d_max=0.4: np.asarray(sparsity.support_weights(d, d_min, d_max)),
+             (Check("breakpoints and inf", _lambda_breakpoints),
+              Check("other d_min, d_max; any shape", _lambda_range))),
+    Exercise("omega", "05", "omega", "omega(C, lam)",
+             "Omega of Eq. 4: (1/K) sum_k sum_i Lambda_{i, c_k} ||C_k^i||",
+             lambda C, lam: float(sparsity.omega(C, lam)),
+             (Check("the hand examples", _omega_hand),
+              Check("a random C", _omega_matches))),
+    Exercise("components", "07", "my_components", "my_components(model, codes, reference)",
+             "Sec. 5: each latent dimension's representative code, strength, distance, centre, shape",
+             _components_reference,
+             (Check("representative codes and ranking", _components_codes),
+              Check("strength, distance, centre, positions", _components_values))),
+    Exercise("synthesis_code", "08", "my_code", "my_code(comps, weights)",
+             "Eq. 9: z_s = Z_r + w (Z_ih - Z_r) on the named dimensions",
+             lambda comps, weights: synthesis.synthesis_code(comps, weights),
+             (Check("w = 0 and w = 1", _eq9_endpoints),
+              Check("several components and extrapolation", _eq9_combination))),
+]}
+
+
+# --- running an exercise's checks -----------------------------------------------------------------------------
+
+def _is_open(err: BaseException) -> bool:
+    return isinstance(err, NotImplementedError)
+
+
+def _where(err: BaseException) -> str:
+    """The innermost frame outside this module: where a candidate raised."""
+    frames = [f for f in traceback.extract_tb(err.__traceback__) if not f.filename.endswith("checks.py")]
+    if not frames:
+        return ""
+    f = frames[-1]
+    return f" (in {f.name}, {f.filename} line {f.lineno}: {(f.line or '').strip()[:100]})"
+
+
+def run_exercise(name: str, candidate, setup_error: str | None = None) -> dict:
+    """Run every check of exercise ``name`` on ``candidate``; a JSON-ready report.
+
+    ``{"exercise", "function", "passed", "status", "message", "checks": [{"check", "passed", "message",
+    "expected", "obtained", "tolerance"}]}``; ``status`` is ``"passed"``, ``"failed"``, ``"open"`` (the function
+    still raises NotImplementedError) or ``"missing"`` (no such function). A candidate's own exceptions are
+    reported as failed checks, never raised; after NotImplementedError the remaining checks are not run.
+    """
+    ex = EXERCISES[name]
+    report = {"exercise": name, "function": ex.function, "passed": False, "status": "failed", "message": "",
+              "checks": []}
+    if candidate is None or not callable(candidate):
+        report["status"] = "missing"
+        report["message"] = (f"no function {ex.function} in the notebook" if setup_error is None else
+                             f"the exercise cell did not run: {setup_error}")
+        return report
+    for check in ex.checks:
+        entry = {"check": check.name, "passed": False, "message": "", "expected": None, "obtained": None,
+                 "tolerance": None}
+        report["checks"].append(entry)
+        try:
+            check.run(candidate)
+        except CheckFailed as err:
+            entry.update(err.as_dict())
+            continue
+        except Exception as err:   # noqa: BLE001  (the candidate's own bug, reported)
+            if _is_open(err):
+                report["status"] = "open"
+                report["message"] = (f"not done yet: {ex.function} still raises NotImplementedError (replace "
+                                     "'# YOUR CODE HERE' and the raise with your code)")
+                entry["message"] = "not run: the exercise is open"
+                break
+            entry["message"] = f"{ex.function} raised {type(err).__name__}: {err}"[:400] + _where(err)
+            continue
+        entry["passed"] = True
+    report["passed"] = bool(report["checks"]) and all(c["passed"] for c in report["checks"])
+    if report["passed"]:
+        report["status"] = "passed"
+    elif report["status"] == "failed":
+        bad = [c for c in report["checks"] if not c["passed"]]
+        report["message"] = f"{len(bad)} of {len(ex.checks)} checks failed"
+    return report

@@ -1,0 +1,340 @@
+"""The autograder: ``python -m meshae.grade NOTEBOOK_OR_FOLDER... [--json]``.
+
+For each submitted notebook it finds the exercises (cells tagged ``exercise:NAME``, see
+:mod:`meshae.assignments`), starts a fresh Jupyter kernel (the ``meshae`` kernel that ``make install``
+registers; ``python3`` where it is missing), and runs in it only what the exercises need:
+
+1. every top-level ``import``, ``def`` and ``class`` of the notebook's code cells, in order (cheap: no data is
+   loaded, nothing is trained; a definition that fails is skipped);
+2. the exercise cells themselves, whole (they hold definitions only);
+3. for each exercise, the checks of :data:`meshae.checks.EXERCISES` on the student's function, through
+   :func:`meshae.checks.run_exercise`, with a time limit per exercise (``--timeout``, default 60 s). An exercise that
+   runs past it is interrupted (the kernel is restarted if it does not stop) and reported as timed out.
+
+It prints, per exercise, passed or failed and, on failure, which check with the expected and obtained values
+and the tolerance; ``--json`` prints a machine-readable report instead (one object for one notebook, or
+``{"submissions": [...]}`` for several or a folder). Exit status: 0 when every exercise of every submission
+passes, 1 when one fails, 2 when a submission cannot be read (missing file, not a notebook, no exercises).
+Grading one notebook takes seconds: the kernel's start and ``import meshae`` dominate.
+
+The convention a notebook follows (the same in :mod:`meshae.assignments` and the README's "For instructors"):
+
+- an exercise is one top-level function whose body (the part the student writes) sits between nbgrader's
+  ``### BEGIN SOLUTION`` and ``### END SOLUTION``; the student version has ``# YOUR CODE HERE`` and
+  ``raise NotImplementedError`` there;
+- its cell is tagged ``exercise:NAME`` and holds definitions only (imports, ``def``, ``class``, constants);
+  ``NAME`` is the key of its checks in :data:`meshae.checks.EXERCISES`, which names the function to grade;
+- every later cell that needs the finished exercise is tagged ``requires:NAME``; in the student version it
+  starts with ``%%requires NAME`` and skips itself while the exercise is open
+  (``python -m meshae.assignments --fix-tags NOTEBOOK`` adds these tags).
+
+For example, notebook 06 would get an exercise ``loss`` by tagging the cell of ``loss_terms`` ``exercise:loss``,
+putting the markers inside it, adding ``Exercise("loss", "06", "loss_terms", ...)`` to ``meshae.checks`` and
+running ``--fix-tags`` on the notebook.
+
+Folders are searched recursively for ``*.ipynb`` (checkpoints skipped), so an LMS export with one folder per
+student grades in one command: ``python -m meshae.grade submissions/ --json > grades.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from . import assignments as asg
+
+DEFAULT_TIMEOUT = 60.0
+SETUP_TIMEOUT = 120.0
+#: ``ast.parse`` is not thread-safe in CPython 3.11 (gh-106905): notebooks graded in parallel parse one at a time.
+_PARSE_LOCK = threading.Lock()
+
+
+# --- what the kernel runs ----------------------------------------------------------------------------------
+
+def _transform(code: str) -> str:
+    """IPython syntax (magics) to plain Python, as the kernel would run it."""
+    try:
+        from IPython.core.inputtransformer2 import TransformerManager
+    except ImportError:   # pragma: no cover  (IPython comes with ipykernel)
+        return asg.python_source(code)
+    return TransformerManager().transform_cell(code)
+
+
+def _definitions(text: str) -> str:
+    """The top-level imports, functions and classes of a cell's source (decorators included)."""
+    code = asg.python_source(text)
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        return ""
+    lines = code.splitlines()
+    keep = []
+    for node in tree.body:
+        if isinstance(node, (ast.Import, ast.ImportFrom, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            start = min([node.lineno] + [d.lineno for d in getattr(node, "decorator_list", [])])
+            keep.append("\n".join(lines[start - 1:node.end_lineno]))
+    return "\n\n".join(keep)
+
+
+def grading_blocks(nb: dict) -> list[tuple[str, str, str | None]]:
+    """(label, Python code, exercise name or None) for every cell the kernel runs before the checks."""
+    by_cell = {e.cell: e.name for e in asg.exercises(nb)}
+    blocks = []
+    for i, cell in enumerate(nb["cells"]):
+        if cell.get("cell_type") != "code":
+            continue
+        if i in by_cell:
+            blocks.append((f"<exercise cell {i}>", _transform(asg.cell_source(cell)), by_cell[i]))
+        else:
+            code = _definitions(asg.cell_source(cell))
+            if code.strip():
+                blocks.append((f"<definitions of cell {i}>", code, None))
+    return blocks
+
+
+_SETUP = """
+_meshae_setup_errors = {}
+def _meshae_run_block(_label, _code, _exercise):
+    try:
+        exec(compile(_code, _label, "exec"), globals())
+    except Exception as _err:
+        if _exercise is not None:
+            _meshae_setup_errors[_exercise] = f"{type(_err).__name__}: {_err}"[:400]
+"""
+
+
+def _check_code(name: str, function: str) -> str:
+    return (f"_meshae_result = __import__('meshae.checks', fromlist=['run_exercise']).run_exercise({name!r}, "
+            f"globals().get({function!r}), _meshae_setup_errors.get({name!r}))")
+
+
+# --- the kernel ---------------------------------------------------------------------------------------------
+
+class _Kernel:
+    """A fresh kernel, with interruption and restart for code that runs past its time limit."""
+
+    def __init__(self, kernel_name: str, cwd: Path):
+        from jupyter_client.manager import start_new_kernel
+
+        env = dict(os.environ, MPLBACKEND="Agg", PYVISTA_OFF_SCREEN="true")
+        # the kernel process's own stdout/stderr carry only its log (outputs travel over the channels)
+        self.km, self.kc = start_new_kernel(kernel_name=kernel_name, cwd=str(cwd), env=env, startup_timeout=120,
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def execute(self, code: str, timeout: float, expressions: dict | None = None) -> dict:
+        """The execute reply's content; raises TimeoutError after ``timeout`` seconds (the kernel then stopped)."""
+        try:
+            reply = self.kc.execute_interactive(code, timeout=timeout, user_expressions=expressions or {},
+                                                store_history=False, allow_stdin=False,
+                                                output_hook=lambda msg: None)
+        except TimeoutError:
+            self._stop()
+            raise
+        return reply["content"]
+
+    def _stop(self) -> None:
+        """Interrupt the running code; restart the kernel if it does not come back within 10 s."""
+        self.km.interrupt_kernel()
+        try:
+            self.kc.execute_interactive("pass", timeout=10, store_history=False, output_hook=lambda msg: None)
+            self.restarted = False
+        except TimeoutError:
+            self.km.restart_kernel(now=True)
+            self.kc.wait_for_ready(timeout=120)
+            self.restarted = True
+
+    def close(self) -> None:
+        try:
+            self.kc.stop_channels()
+        finally:
+            self.km.shutdown_kernel(now=True)
+
+
+def grading_kernel(preferred: str | None = None) -> str:
+    from jupyter_client.kernelspec import KernelSpecManager
+
+    specs = KernelSpecManager().find_kernel_specs()
+    for name in ([preferred] if preferred else ["meshae", "python3"]):
+        if name in specs:
+            return name
+    raise RuntimeError(f"no Jupyter kernel {preferred or 'meshae'} (known: {sorted(specs)}); run `make install`")
+
+
+# --- grading ------------------------------------------------------------------------------------------------
+
+def _unreadable(path: Path, message: str) -> dict:
+    return {"notebook": str(path), "readable": False, "error": message, "score": 0, "max_score": 0,
+            "percent": 0.0, "passed": False, "exercises": [], "seconds": 0.0}
+
+
+def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = None) -> dict:
+    """Grade one notebook; the report :func:`main` prints (``readable`` False for a notebook it cannot read)."""
+    from .checks import EXERCISES
+
+    path = Path(path)
+    start = time.perf_counter()
+    try:
+        with _PARSE_LOCK:
+            nb = asg.read_notebook(path)
+            found = asg.exercises(nb, str(path))
+            blocks = grading_blocks(nb)
+    except asg.NotebookError as err:
+        return _unreadable(path, str(err))
+    if not found:
+        return _unreadable(path, f"{path}: no exercises (no cell tagged '{asg.EXERCISE_TAG}NAME')")
+    results = []
+    known = [e for e in found if e.name in EXERCISES]
+    for e in found:
+        if e.name not in EXERCISES:
+            results.append({"exercise": e.name, "function": e.function, "passed": False, "status": "error",
+                            "message": f"no checks for exercise {e.name!r} in meshae.checks.EXERCISES",
+                            "checks": []})
+    if known:
+        k = _Kernel(grading_kernel(kernel), path.resolve().parent)
+        try:
+            results += _run_in_kernel(k, blocks, known, EXERCISES, timeout)
+        finally:
+            k.close()
+    order = {e.name: n for n, e in enumerate(found)}
+    results.sort(key=lambda r: order[r["exercise"]])
+    score = sum(1 for r in results if r["passed"])
+    return {"notebook": str(path), "readable": True, "error": None, "score": score, "max_score": len(results),
+            "percent": round(100.0 * score / len(results), 1), "passed": score == len(results),
+            "exercises": results, "seconds": round(time.perf_counter() - start, 2)}
+
+
+def _setup(k: _Kernel, blocks) -> str | None:
+    program = _SETUP + "".join(f"_meshae_run_block({label!r}, {code!r}, {ex!r})\n" for label, code, ex in blocks)
+    try:
+        content = k.execute(program, SETUP_TIMEOUT)
+    except TimeoutError:
+        return f"the notebook's definitions did not finish within {SETUP_TIMEOUT:g} s"
+    if content.get("status") != "ok":
+        return f"the notebook's definitions failed: {content.get('ename')}: {content.get('evalue')}"
+    return None
+
+
+def _run_in_kernel(k: _Kernel, blocks, found, registry, timeout) -> list[dict]:
+    results = []
+    failure = _setup(k, blocks)
+    for e in found:
+        function = registry[e.name].function
+        t0 = time.perf_counter()
+        if failure is not None:
+            results.append({"exercise": e.name, "function": function, "passed": False, "status": "error",
+                            "message": failure, "checks": []})
+            continue
+        try:
+            content = k.execute(_check_code(e.name, function), timeout,
+                                {"r": "__import__('json').dumps(_meshae_result)"})
+        except TimeoutError:
+            results.append({"exercise": e.name, "function": function, "passed": False, "status": "timeout",
+                            "message": f"stopped after the time limit of {timeout:g} s (an endless loop, or far "
+                                       "too slow for the small test meshes)", "checks": []})
+            if getattr(k, "restarted", False):
+                failure = _setup(k, blocks)
+            continue
+        expr = content.get("user_expressions", {}).get("r", {})
+        if content.get("status") != "ok" or expr.get("status") != "ok":
+            why = content.get("evalue") or expr.get("evalue") or "unknown error"
+            results.append({"exercise": e.name, "function": function, "passed": False, "status": "error",
+                            "message": f"the checks could not run: {content.get('ename', '')} {why}".strip(),
+                            "checks": []})
+            continue
+        report = json.loads(ast.literal_eval(expr["data"]["text/plain"]))
+        report["seconds"] = round(time.perf_counter() - t0, 2)
+        results.append(report)
+    return results
+
+
+# --- output -------------------------------------------------------------------------------------------------
+
+def format_report(report: dict) -> str:
+    """The human-readable report of one notebook."""
+    name = report["notebook"]
+    if not report["readable"]:
+        return f"{name}: CANNOT GRADE: {report['error']}"
+    out = [f"{name}: {report['score']}/{report['max_score']} exercises passed ({report['percent']:g}%) "
+           f"[{report['seconds']:.1f} s]"]
+    for r in report["exercises"]:
+        if r["passed"]:
+            out.append(f"  PASSED  {r['exercise']}  ({r['function']})")
+            continue
+        out.append(f"  FAILED  {r['exercise']}  ({r['function']}): {r['message']}")
+        for c in r.get("checks", []):
+            if c["passed"] or c["message"].startswith("not run"):
+                continue
+            out.append(f"      check '{c['check']}': {c['message']}")
+            if c.get("expected") is not None:
+                out.append(f"        expected:  {c['expected']}")
+                out.append(f"        obtained:  {c['obtained']}")
+            if c.get("tolerance"):
+                out.append(f"        tolerance: {c['tolerance']}")
+    return "\n".join(out)
+
+
+def _submissions(paths) -> list[Path]:
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out += sorted(q for q in p.rglob("*.ipynb") if ".ipynb_checkpoints" not in q.parts)
+        else:
+            out.append(p)
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m meshae.grade", description=(
+        "Grade the exercises of course notebooks with the reference checks of meshae.checks."))
+    parser.add_argument("paths", nargs="+", help="notebooks, or folders searched recursively for *.ipynb")
+    parser.add_argument("--json", action="store_true", help="print a machine-readable report")
+    parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT,
+                        help=f"seconds per exercise (default {DEFAULT_TIMEOUT:g})")
+    parser.add_argument("--jobs", type=int, default=1, help="notebooks graded in parallel (default 1)")
+    parser.add_argument("--kernel", default=None, help="Jupyter kernel name (default: meshae, else python3)")
+    args = parser.parse_args(argv)
+    paths = _submissions(args.paths)
+    if not paths:
+        print(f"meshae.grade: no notebooks in {' '.join(args.paths)}", file=sys.stderr)
+        return 2
+    try:
+        grading_kernel(args.kernel)
+    except RuntimeError as err:
+        print(f"meshae.grade: {err}", file=sys.stderr)
+        return 2
+
+    def one(p):
+        report = grade_notebook(p, timeout=args.timeout, kernel=args.kernel)
+        if not args.json:
+            print(format_report(report), flush=True)
+        return report
+
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        reports = list(pool.map(one, paths))
+    several = len(paths) > 1 or any(Path(p).is_dir() for p in args.paths)
+    if args.json:
+        if several:
+            graded = [r for r in reports if r["readable"]]
+            doc = {"submissions": reports, "count": len(reports),
+                   "mean_percent": round(sum(r["percent"] for r in graded) / len(graded), 1) if graded else 0.0}
+        else:
+            doc = reports[0]
+        print(json.dumps(doc, indent=1))
+    elif several:
+        print(f"{len(reports)} notebooks: {sum(r['passed'] for r in reports)} fully passed, "
+              f"{sum(not r['readable'] for r in reports)} could not be graded")
+    if any(not r["readable"] for r in reports):
+        return 2
+    return 0 if all(r["passed"] for r in reports) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""Assignments and the autograder: generated student notebooks, grading in a fresh kernel, exit codes.
+
+The solution notebooks score 100%; the generated student notebooks score 0 with a message per exercise and
+execute top to bottom; one solved exercise scores exactly one; an endless loop is stopped by the time limit;
+nothing of a solution region reaches the student files.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+from meshae import assignments as asg
+from meshae import checks, grade
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+WITH_EXERCISES = [p for p in NOTEBOOKS if asg.exercises(asg.read_notebook(p))]
+
+
+def _grade_all(paths, timeout=60):
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(lambda p: grade.grade_notebook(p, timeout=timeout), paths))
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("assignments")
+    manifest = asg.generate_assignments(NOTEBOOKS, out)
+    return out, manifest
+
+
+def test_every_notebook_with_exercises_matches_the_registry():
+    assert len(WITH_EXERCISES) >= 7
+    seen = {}
+    for path in WITH_EXERCISES:
+        nb = asg.read_notebook(path)
+        for e in asg.exercises(nb, path.name):
+            assert e.name in checks.EXERCISES, f"{path.name}: exercise {e.name} has no checks"
+            ex = checks.EXERCISES[e.name]
+            assert e.function == ex.function, f"{path.name}: {e.name} marks {e.function}, registry {ex.function}"
+            assert path.name.startswith(ex.notebook + "_"), (path.name, ex.notebook)
+            assert e.name not in seen, f"{e.name} in {seen.get(e.name)} and {path.name}"
+            seen[e.name] = path.name
+        assert not asg.missing_tags(nb), f"{path.name}: cells lack requires: tags: {asg.missing_tags(nb)}"
+
+
+def test_the_solution_notebooks_score_100_percent():
+    reports = _grade_all(WITH_EXERCISES)
+    for r in reports:
+        bad = [(e["exercise"], e["message"], [c["message"] for c in e["checks"] if not c["passed"]])
+               for e in r["exercises"] if not e["passed"]]
+        assert r["readable"] and r["percent"] == 100.0 and r["passed"], (r["notebook"], bad)
+        assert r["seconds"] < 30, f"grading {r['notebook']} took {r['seconds']} s"
+
+
+def test_fresh_student_notebooks_score_zero_with_a_message_each(generated):
+    out, manifest = generated
+    paths = [out / m["notebook"] for m in manifest if m["exercises"]]
+    reports = _grade_all(paths)
+    for r, m in zip(reports, [m for m in manifest if m["exercises"]]):
+        assert r["readable"] and r["score"] == 0 and r["max_score"] == len(m["exercises"]) > 0, r
+        for e in r["exercises"]:
+            assert e["status"] == "open" and "NotImplementedError" in e["message"], e
+        text = grade.format_report(r)
+        assert text.count("FAILED") == len(m["exercises"])
+
+
+def test_generated_files_hold_no_solution_text(generated):
+    out, manifest = generated
+    for path in WITH_EXERCISES:
+        nb = asg.read_notebook(path)
+        regions = {(e.cell, k) for e in asg.exercises(nb) for b, end in e.regions for k in range(b, end + 1)}
+        # lines the notebook also shows outside the markers (notebook 07 builds its function step by step first)
+        outside = "\n".join(ln for i, c in enumerate(nb["cells"])
+                            for k, ln in enumerate(asg.cell_source(c).splitlines()) if (i, k) not in regions)
+        secret = [ln for ln in asg.solution_lines(nb) if ln not in outside and len(ln) > 8]
+        assert secret, path.name
+        text = (out / path.name).read_text()
+        student = [ln.strip() for c in json.loads(text)["cells"] for ln in asg.cell_source(c).splitlines()]
+        leaked = [ln for ln in secret if ln in student or json.dumps(ln)[1:-1] in text]
+        assert not leaked, f"{path.name}: solution lines in the student notebook: {leaked[:3]}"
+        assert asg.BEGIN not in text and asg.END not in text
+
+
+def test_the_rest_of_the_notebook_is_unchanged_and_clean(generated):
+    out, _ = generated
+    for path in NOTEBOOKS:
+        nb, student = asg.read_notebook(path), asg.read_notebook(out / path.name)
+        cells = [c for c in student["cells"] if asg.SETUP_TAG not in asg.cell_tags(c)]
+        assert len(cells) == len(nb["cells"]), path.name
+        by_cell = {e.cell: e for e in asg.exercises(nb)}
+        for i, (a, b) in enumerate(zip(nb["cells"], cells)):
+            assert a.get("id") == b.get("id") and asg.cell_tags(a) == asg.cell_tags(b)
+            if b["cell_type"] == "code":
+                assert b["outputs"] == [] and b["execution_count"] is None
+            if i in by_cell:
+                assert "raise NotImplementedError" in asg.cell_source(b) and "# YOUR CODE HERE" in asg.cell_source(b)
+            elif asg.requirements_of(a):
+                assert asg.cell_source(b) == f"%%requires {' '.join(asg.requirements_of(a))}\n" + asg.cell_source(a)
+            else:
+                assert asg.cell_source(a) == asg.cell_source(b), (path.name, i)
+
+
+def test_blank_keeps_the_def_and_the_task_and_indents_the_stub():
+    text = "def f(x):\n    # the task\n    ### BEGIN SOLUTION\n    y = x + 1\n    return y\n    ### END SOLUTION\n"
+    stub = "def f(x):\n    # the task\n    # YOUR CODE HERE\n    raise NotImplementedError\n"
+    assert asg.blank_solutions(text) == stub
+    with pytest.raises(asg.NotebookError, match="never closed"):
+        asg.blank_solutions("### BEGIN SOLUTION\nx = 1\n")
+
+
+def _solve(student: dict, solution: dict, name: str) -> dict:
+    """The student notebook with exercise ``name``'s cell replaced by the solution's."""
+    src = next(asg.cell_source(c) for c in solution["cells"] if asg.exercise_of(c) == name)
+    for c in student["cells"]:
+        if asg.exercise_of(c) == name:
+            asg.set_cell_source(c, src)
+    return student
+
+
+def test_one_solved_exercise_scores_exactly_one(generated, tmp_path):
+    out, _ = generated
+    name = "01_deformation_gradient.ipynb"
+    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "polar")
+    asg.write_notebook(nb, tmp_path / name)
+    r = grade.grade_notebook(tmp_path / name)
+    status = {e["exercise"]: e["status"] for e in r["exercises"]}
+    assert r["score"] == 1 and r["max_score"] == 2 and status == {"polar": "passed", "deformation_gradients": "open"}
+
+
+def test_an_endless_loop_is_stopped_and_the_next_exercise_still_graded(generated, tmp_path):
+    out, _ = generated
+    name = "05_sparsity_weights.ipynb"
+    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "omega")
+    for c in nb["cells"]:
+        if asg.exercise_of(c) == "support_weights":
+            asg.set_cell_source(c, asg.cell_source(c).replace("raise NotImplementedError", "while True:\n        pass"))
+    asg.write_notebook(nb, tmp_path / name)
+    r = grade.grade_notebook(tmp_path / name, timeout=3)
+    by = {e["exercise"]: e for e in r["exercises"]}
+    assert by["support_weights"]["status"] == "timeout" and "time limit of 3 s" in by["support_weights"]["message"]
+    assert by["omega"]["passed"] and r["score"] == 1
+
+
+def test_a_wrong_answer_reports_the_check_expected_and_obtained(generated, tmp_path):
+    out, _ = generated
+    name = "08_synthesis.ipynb"
+    nb = asg.read_notebook(out / name)
+    for c in nb["cells"]:
+        if asg.exercise_of(c) == "synthesis_code":
+            asg.set_cell_source(c, asg.cell_source(c).replace("raise NotImplementedError",
+                                                    "return comps[0].reference_latent * 0"))
+    asg.write_notebook(nb, tmp_path / name)
+    r = grade.grade_notebook(tmp_path / name)
+    text = grade.format_report(r)
+    assert r["score"] == 0 and "check 'w = 0 and w = 1'" in text and "expected:" in text and "obtained:" in text
+    assert "tolerance:" in text
+
+
+def _cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "meshae.grade", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_cli_exit_codes_and_json_for_a_folder(generated, tmp_path, capsys):
+    out, _ = generated
+    (tmp_path / "bad.ipynb").write_text("{not json")
+    res = _cli(tmp_path / "missing.ipynb")
+    assert res.returncode == 2 and "no such file" in res.stdout, (res.stdout, res.stderr)
+    res = _cli(tmp_path / "bad.ipynb", ROOT / "notebooks" / "00_datasets.ipynb")
+    assert res.returncode == 2 and res.stdout.count("CANNOT GRADE") == 2, (res.stdout, res.stderr)
+    assert "not a readable notebook" in res.stdout and "no exercises" in res.stdout
+    subs = tmp_path / "submissions"
+    name = "08_synthesis.ipynb"
+    for who, src in (("alice", ROOT / "notebooks" / name), ("bob", out / name)):
+        (subs / who).mkdir(parents=True)
+        (subs / who / name).write_text((src).read_text())
+    res = _cli(subs, "--json", "--jobs", "2")
+    assert res.returncode == 1, res.stderr
+    doc = json.loads(res.stdout)
+    scores = {Path(s["notebook"]).parent.name: s["score"] for s in doc["submissions"]}
+    assert scores == {"alice": 1, "bob": 0} and doc["count"] == 2 and doc["mean_percent"] == 50.0
+    assert grade.main([str(subs / "alice" / name), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["percent"] == 100.0
+
+
+def test_a_generated_student_notebook_executes_top_to_bottom(generated, monkeypatch):
+    out, _ = generated
+    monkeypatch.setenv("MESHAE_FAST", "1")
+    path = out / "02_axis_angle_consistency.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    NotebookClient(nb, timeout=600, kernel_name=grade.grading_kernel(), resources={"metadata": {"path": str(out)}}
+                   ).execute()
+    skipped = [c for c in nb.cells if c.cell_type == "code" and any(
+        "exercise propagate is open: cell skipped" in o.get("text", "") for o in c.get("outputs", []))]
+    assert len(skipped) == sum(1 for c in nb.cells if asg.requirements_of(c)) >= 1
+
+
+def test_make_assignments_target():
+    make = (ROOT / "Makefile").read_text()
+    assert "\nassignments:" in make and "meshae.assignments" in make
+    assert "assignments" in make.split(".PHONY:", 1)[1].split("\n", 1)[0]
+    assert "assignments/" in (ROOT / ".gitignore").read_text().split()

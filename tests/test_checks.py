@@ -1,0 +1,235 @@
+"""meshae.checks: every exercise check passes on the library's reference and fails on a wrong implementation.
+
+The same checks grade students (``python -m meshae.grade``); these tests prove that they accept correct code
+and that each of them can reject wrong code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.sparse.csgraph import connected_components
+
+from meshae import acap, checks, conv, mesh, sparsity
+
+# --- deliberately wrong implementations, each with the notebook's signature --------------------------------
+
+
+def _dg_uniform(rest, frames, faces, normal_weight=1.0, **_):
+    return acap.deformation_gradients(rest, frames, faces, weights="uniform", normal_weight=normal_weight)
+
+
+def _dg_ignores_normal_weight(rest, frames, faces, normal_weight=1.0, **_):
+    return acap.deformation_gradients(rest, frames, faces)
+
+
+def _dg_transposed(rest, frames, faces, normal_weight=1.0, **_):
+    return np.swapaxes(acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight), -1, -2)
+
+
+def _polar_no_det_fix(T):
+    U, sigma, Vt = np.linalg.svd(T)
+    return U @ Vt, np.swapaxes(Vt, -1, -2) @ (sigma[..., :, None] * Vt)
+
+
+def _polar_flat_only(T):
+    return acap.polar(np.reshape(T, (-1, 3, 3)))
+
+
+def _propagate_never_sequence(w, theta, free, graph, root=0, sequence=True):
+    return acap.propagate(w, theta, free, graph, root=root, sequence=False)
+
+
+def _propagate_root_zero(w, theta, free, graph, root=0, sequence=True):
+    return acap.propagate(w, theta, free, graph, root=0, sequence=sequence)
+
+
+def _propagate_one_component(w, theta, free, graph, root=0, sequence=True):
+    r = acap.propagate(w, theta, free, graph, root=root, sequence=sequence)
+    _, labels = connected_components(graph, directed=False)
+    other = labels != labels[root]
+    r[:, other] = (w * theta[..., None])[:, other]          # the other component left principal
+    return r
+
+
+def _features_principal(T, faces):
+    R, S = acap.polar(T)
+    rows, cols = np.array(acap.S_INDEX).T
+    return np.concatenate([acap.rotation_log(R), S[..., rows, cols]], axis=-1)
+
+
+def _features_diagonal_first(T, faces):
+    R, S = acap.polar(T)
+    rows, cols = np.array([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]).T
+    return np.concatenate([acap.consistent_rotation_vectors(R, faces), S[..., rows, cols]], axis=-1)
+
+
+def _rhs_own_T_only(geom, T):
+    return np.einsum("nvab,vb->nva", T, geom.a)              # sum_j c_ij T_i e_ij: T_i instead of the average
+
+
+def _rhs_uniform(geom, T):
+    C = (geom.W != 0).astype(float).tocoo()
+    i, j = C.row, C.col
+    e = geom.rest[i] - geom.rest[j]
+    b = np.zeros((len(T), len(geom.rest), 3))
+    np.add.at(b, (slice(None), i), np.einsum("npab,pb->npa", 0.5 * (T[:, i] + T[:, j]), e))
+    return b
+
+
+def _conv_max_degree(params, faces, x):
+    A = mesh.adjacency(faces, x.shape[1])
+    D = np.asarray(A.sum(axis=1)).ravel()
+    mean = np.stack([A @ xb for xb in x]) / D.max()
+    p = {k: np.asarray(v, float) for k, v in params.items()}
+    return x @ p["w_point"].T + mean @ p["w_neighbour"].T + p["b"]
+
+
+def _conv_with_self(params, faces, x):
+    A = mesh.adjacency(faces, x.shape[1]) + np.eye(x.shape[1])
+    A = np.asarray(A)
+    mean = np.einsum("ij,bjd->bid", A / A.sum(axis=1, keepdims=True), x)
+    p = {k: np.asarray(v, float) for k, v in params.items()}
+    return x @ p["w_point"].T + mean @ p["w_neighbour"].T + p["b"]
+
+
+def _lambda_wrong_ramp(d, d_min=0.2, d_max=0.4):
+    return np.clip((np.asarray(d, float) - d_min) / d_max, 0, 1)
+
+
+def _lambda_fixed_range(d, d_min=0.2, d_max=0.4):
+    return np.asarray(sparsity.support_weights(d))
+
+
+def _omega_sum(C, lam):
+    return len(C) * float(sparsity.omega(C, lam))
+
+
+def _omega_squared(C, lam):
+    C, lam = np.asarray(C, float), np.asarray(lam, float)
+    V = len(lam)
+    sq = np.sum(C.reshape(len(C), V, -1) ** 2, axis=2)
+    return float(np.mean(np.sum(lam[np.argmax(sq, axis=1)] * sq, axis=1)))
+
+
+def _components(model, codes, reference, farther=True, centre_from_rows=False):
+    """Sec. 5 as notebook 07 writes it, with switches that break it."""
+    K = model.n_components
+    z_r = codes[reference]
+    rows = np.repeat(z_r[None], 2 * K + 1, axis=0)
+    rows[1 + np.arange(K), np.arange(K)] = codes.min(axis=0)
+    rows[1 + K + np.arange(K), np.arange(K)] = codes.max(axis=0)
+    X = model.scaler.transform(model.decode_features(rows))
+    delta = np.linalg.norm(X[1:] - X[0], axis=-1).reshape(2, K, -1)
+    dist = np.linalg.norm(delta, axis=-1)
+    pick = (dist[1] > dist[0]).astype(int) if farther else np.ones(K, int)
+    order = np.argsort(-dist[pick, np.arange(K)], kind="stable")
+    latent = rows[1 + pick * K + np.arange(K)][order]
+    C = model.components
+    centers = (np.argmax(np.linalg.norm(C, axis=1), axis=1) if centre_from_rows
+               else np.argmax(np.linalg.norm(C, axis=-1), axis=1))
+    return {"index": order, "latent": latent, "strength": delta[pick, np.arange(K)][order],
+            "distance": dist[pick, np.arange(K)][order], "center": centers[order], "positions": model.decode(latent)}
+
+
+def _eq9_forgets_reference(comps, weights):
+    by_index = {c.index: c for c in comps}
+    z = comps[0].reference_latent.copy()
+    for i, w in weights.items():
+        z[i] = by_index[i].latent[i] * w
+    return z
+
+
+def _eq9_first_weight_only(comps, weights):
+    by_index = {c.index: c for c in comps}
+    z = comps[0].reference_latent.copy()
+    for i, w in list(weights.items())[:1]:
+        z[i] = z[i] + (by_index[i].latent[i] - z[i]) * w
+    return z
+
+
+def _eq9_by_rank(comps, weights):
+    z = comps[0].reference_latent.copy()
+    for i, w in weights.items():
+        z[i] = z[i] + (comps[i].latent[i] - z[i]) * w
+    return z
+
+
+WRONG = {
+    "deformation_gradients": [_dg_uniform, _dg_ignores_normal_weight, _dg_transposed],
+    "polar": [_polar_no_det_fix, _polar_flat_only],
+    "propagate": [_propagate_never_sequence, _propagate_root_zero, _propagate_one_component],
+    "features": [_features_principal, _features_diagonal_first],
+    "reconstruction_rhs": [_rhs_own_T_only, _rhs_uniform],
+    "convolution": [_conv_max_degree, _conv_with_self],
+    "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range],
+    "omega": [_omega_sum, _omega_squared],
+    "components": [lambda m, c, r: _components(m, c, r, farther=False),
+                   lambda m, c, r: _components(m, c, r, centre_from_rows=True)],
+    "synthesis_code": [_eq9_forgets_reference, _eq9_first_weight_only, _eq9_by_rank],
+}
+
+
+def test_every_exercise_has_wrong_implementations():
+    assert set(WRONG) == set(checks.EXERCISES)
+
+
+@pytest.mark.parametrize("name", sorted(checks.EXERCISES))
+def test_checks_pass_on_the_library_reference(name):
+    report = checks.run_exercise(name, checks.EXERCISES[name].reference)
+    failed = [(c["check"], c["message"], c["expected"], c["obtained"]) for c in report["checks"] if not c["passed"]]
+    assert report["passed"] and report["status"] == "passed", failed
+
+
+@pytest.mark.parametrize("name", sorted(checks.EXERCISES))
+def test_each_check_fails_on_some_wrong_implementation(name):
+    ex = checks.EXERCISES[name]
+    caught = set()
+    for wrong in WRONG[name]:
+        report = checks.run_exercise(name, wrong)
+        assert not report["passed"], f"{name}: {wrong} passed every check"
+        for c in report["checks"]:
+            if not c["passed"]:
+                caught.add(c["check"])
+                assert c["message"], c
+    assert caught == {c.name for c in ex.checks}, f"{name}: checks never failing: " \
+        f"{sorted({c.name for c in ex.checks} - caught)}"
+
+
+def test_a_failure_states_expected_obtained_and_tolerance():
+    report = checks.run_exercise("polar", _polar_no_det_fix)
+    first = next(c for c in report["checks"] if not c["passed"])
+    assert "det R" in first["message"]
+    assert first["expected"] and first["obtained"] and "1.0e-12" in first["tolerance"]
+
+
+def test_open_missing_and_crashing_candidates_are_reported_not_raised():
+    def stub(T):
+        raise NotImplementedError
+
+    report = checks.run_exercise("polar", stub)
+    assert report["status"] == "open" and "NotImplementedError" in report["message"]
+    assert checks.run_exercise("polar", None)["status"] == "missing"
+
+    def crash(T):
+        return 1 / 0
+
+    report = checks.run_exercise("polar", crash)
+    assert report["status"] == "failed" and "ZeroDivisionError" in report["checks"][0]["message"]
+
+
+def test_assert_close_reports_the_worst_entry():
+    with pytest.raises(checks.CheckFailed) as info:
+        checks.assert_close([1.0, 2.0, 3.5], [1.0, 2.0, 3.0], "v", rtol=0, atol=1e-9)
+    assert "index (2,)" in info.value.message and info.value.expected.startswith("3.0")
+    with pytest.raises(checks.CheckFailed, match="wrong shape"):
+        checks.assert_close(np.zeros(2), np.zeros(3), "v", rtol=0, atol=0)
+
+
+def test_the_float64_eq1_of_the_checks_is_the_library_convolution():
+    verts, faces = checks._icosphere(1)
+    params = {k: np.asarray(v, np.float64) for k, v in conv.init_conv(__import__("jax").random.PRNGKey(0), 4, 3,
+                                                                          std=0.5).items()}
+    x = np.random.default_rng(0).normal(size=(2, len(verts), 4))
+    np.testing.assert_allclose(checks._eq1_float64(params, faces, x), checks._conv_reference(params, faces, x),
+                               rtol=1e-5, atol=1e-5)
