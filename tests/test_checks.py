@@ -11,6 +11,7 @@ import pytest
 from scipy.sparse.csgraph import connected_components
 
 from meshae import acap, checks, conv, mesh, sparsity
+from meshae import model as mm
 
 # --- deliberately wrong implementations, each with the notebook's signature --------------------------------
 
@@ -155,6 +156,17 @@ def _eq9_by_rank(comps, weights):
     return z
 
 
+def _loss_mean_error(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
+    terms = dict(mm.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
+    terms["reconstruction"] = terms["reconstruction"] / (X.shape[1] * X.shape[2])      # mean, not sum
+    terms["total"] = terms["reconstruction"] + lambda1 * terms["omega"] + lambda2 * terms["z_penalty"]
+    return terms
+
+
+def _loss_fixed_lambdas(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
+    return mm.loss_terms(params, op, lam, X, theta=theta)
+
+
 WRONG = {
     "deformation_gradients": [_dg_uniform, _dg_ignores_normal_weight, _dg_transposed],
     "polar": [_polar_no_det_fix, _polar_flat_only],
@@ -164,6 +176,7 @@ WRONG = {
     "convolution": [_conv_max_degree, _conv_with_self],
     "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range],
     "omega": [_omega_sum, _omega_squared],
+    "loss": [_loss_mean_error, _loss_fixed_lambdas],
     "components": [lambda m, c, r: _components(m, c, r, farther=False),
                    lambda m, c, r: _components(m, c, r, centre_from_rows=True)],
     "synthesis_code": [_eq9_forgets_reference, _eq9_first_weight_only, _eq9_by_rank],

@@ -483,6 +483,42 @@ def _omega_matches(candidate):
                  "float64", rtol=1e-5, atol=0)
 
 
+# --- 06: the loss of Eq. 8 --------------------------------------------------------------------------------------
+
+def _loss_case(seed: int = 3, K: int = 4):
+    """A random one-layer network (std 0.3) on the 42-vertex icosphere, scaled features of 4 twisted frames."""
+    import jax  # jax is imported by meshae.model anyway
+
+    verts, faces = _icosphere(1)
+    feats = acap.features(verts, _twist(verts, [0, 60, 120, 200], bend=0.2), faces)
+    X = np.asarray(acap.FeatureScaler().fit(feats).transform(feats), np.float32)
+    chord = np.linalg.norm(verts[:, None] - verts[None], axis=-1) / 2
+    lam = np.asarray(sparsity.support_weights(chord), np.float32)
+    params = mm.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
+    return params, conv.neighbour_mean_operator(faces, len(verts)), lam, X
+
+
+def _loss_compare(candidate, what, **hyper):
+    params, op, lam, X = _loss_case()
+    expected = mm.loss_terms(params, op, lam, X, **hyper)
+    obtained = candidate(params, op, lam, X, **hyper)
+    if not isinstance(obtained, dict) or not set(mm.LOSS_TERMS) <= set(obtained):
+        raise CheckFailed(f"loss_terms must return a dict with the keys {list(mm.LOSS_TERMS)}",
+                          expected=list(mm.LOSS_TERMS), obtained=type(obtained).__name__ if not isinstance(
+                              obtained, dict) else sorted(obtained))
+    for key in mm.LOSS_TERMS:
+        assert_close(float(obtained[key]), float(expected[key]), f"{key} {what}", rtol=2e-5, atol=1e-6)
+
+
+def _loss_defaults(candidate):
+    _loss_compare(candidate, "with the authors' settings (lambda1 = lambda2 = 0.5, theta = 5) in float32")
+
+
+def _loss_hyper(candidate):
+    _loss_compare(candidate, "with lambda1 = 2, lambda2 = 0.25 and theta = 0.5 (the hinge active)", lambda1=2.0,
+                  lambda2=0.25, theta=0.5)
+
+
 # --- 07: the component procedure ------------------------------------------------------------------------------
 
 def _small_model(K: int = 4, seed: int = 0):
@@ -631,6 +667,12 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              lambda C, lam: float(sparsity.omega(C, lam)),
              (Check("the hand examples", _omega_hand),
               Check("a random C", _omega_matches))),
+    Exercise("loss", "06", "loss_terms", "loss_terms(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0)",
+             "Eq. 8: squared error summed over vertices and channels, mean over shapes, + lambda1 Omega + "
+             "lambda2 V(Z)",
+             mm.loss_terms,
+             (Check("every term, the authors' settings", _loss_defaults),
+              Check("lambda1, lambda2 and theta are honoured", _loss_hyper))),
     Exercise("components", "07", "my_components", "my_components(model, codes, reference)",
              "Sec. 5: each latent dimension's representative code, strength, distance, centre, shape",
              _components_reference,
