@@ -272,6 +272,23 @@ class ReconstructionSolver:
         x = self._solve_flat(rhs.transpose(1, 2, 0).reshape(n, 3 * n_frames), n_frames)
         return x.reshape(n, 3, n_frames).transpose(2, 0, 1)
 
+    def adjoint(self, grad: np.ndarray) -> np.ndarray:
+        """The transpose of :meth:`solve`'s linear part, applied to ``grad`` (N, V, 3): for a backward pass.
+
+        :meth:`solve` is ``b -> S b + c``: S pins one vertex per component, solves the reduced system and removes
+        each component's mean (``(I - J) E L_ff^{-1} R``, with R the restriction to the free vertices, E its
+        transpose and J the per-component averaging), and c puts the rest centroids back. Since L is symmetric,
+        ``S^T g = E L_ff^{-1} R (I - J) g``: one solve against the same factor. (``<S b, g> = <b, S^T g>``
+        is a test.)
+        """
+        grad = np.asarray(grad, dtype=np.float64)
+        n_frames, n = grad.shape[:2]
+        flat = grad.transpose(1, 2, 0).reshape(n, 3 * n_frames)
+        flat = flat - (self._mean @ flat)[self.labels]
+        x = np.zeros_like(flat)
+        x[self.free] = self._lu.solve(np.ascontiguousarray(flat[self.free]))
+        return x.reshape(n, 3, n_frames).transpose(2, 0, 1)
+
     def __call__(self, feats: np.ndarray) -> np.ndarray:
         """Positions (N, V, 3) from features (N, V, 9) (a single (V, 9) frame gives (1, V, 3))."""
         feats = _check_features(feats)

@@ -1,0 +1,288 @@
+"""Shapes from a few control points (Sec. 6, Fig. 6): the decoder and the ACAP solve, differentiable in JAX.
+
+A user pins a few vertices ("control points") at target positions y_c and asks for the whole shape. With a
+trained model the unknown is the latent code z (or, for a linear basis, its weights w), found by
+
+    min_z  (1/|C|) sum_{c in C} || x_c(z) + t - y_c ||^2  +  prior ||(z - z_mean) / z_std||^2 / K
+
+where x(z) are the positions decoded from z (decoder, inverse scaling, T = exp([r]_x) S, the right-hand side
+b = M T and the reconstruction solve p = S b + c of :class:`meshae.acap.ReconstructionSolver`), t is the free
+translation of the reconstruction (eliminated in closed form: t = mean_c (y_c - x_c)), and the small ``prior``
+keeps an under-determined code (fewer constraints than unknowns) near the training codes.
+
+Differentiating through the solve: S is linear and L symmetric, so the backward pass of ``p = S b`` is
+``S^T g``, one more solve against the *same* factor (:meth:`meshae.acap.ReconstructionSolver.adjoint`). The
+solve runs in scipy through :func:`jax.pure_callback` with a :func:`jax.custom_vjp`; the rest is plain JAX.
+
+:func:`farthest_point_samples` picks the control vertices as the paper does: the first at random, each next one
+the vertex farthest, in geodesic distance on the surface, from those already chosen.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.experimental import sparse as jsparse
+
+from . import acap, geodesic
+from . import model as mm
+from .errors import MeshError
+
+#: Control points are padded (and masked) to a multiple of this many, so that one compiled L-BFGS iteration
+#: serves every count up to it.
+PAD = 64
+
+_ROWS = np.array([p for p, _ in acap.S_INDEX])
+_COLS = np.array([q for _, q in acap.S_INDEX])
+
+
+def farthest_point_samples(verts: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` control vertices (n,) int64: the first uniformly at random (``seed``), then farthest-point sampling
+    in heat-method geodesic distance (:func:`meshae.geodesic.source_distances`, one factorisation).
+
+    On a mesh with several connected components the distance between components is infinite, so the next
+    samples go to components not yet sampled first. Raises ValueError for n < 1 or n > V.
+    """
+    verts = np.asarray(verts, np.float64)
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= len(verts):
+        raise ValueError(f"n must be an integer in 1..{len(verts)}, got {n!r}")
+    distances_from = geodesic.source_distances(verts, faces)
+    chosen = [int(np.random.default_rng(seed).integers(len(verts)))]
+    nearest = distances_from([chosen[0]])[0]
+    for _ in range(n - 1):
+        nearest[chosen] = -1.0                               # never pick a chosen vertex again
+        chosen.append(int(np.argmax(nearest)))
+        nearest = np.minimum(nearest, distances_from([chosen[-1]])[0])
+    return np.array(chosen, np.int64)
+
+
+def gradients_jax(feats):
+    """Deformation gradients T = exp([r]_x) S (..., V, 3, 3) of unscaled features (..., V, 9), in JAX.
+
+    Rodrigues' formula with ``a = sin t / t`` and ``b = (1 - cos t) / t^2`` written in t^2 with a series below
+    1e-8, so that values and gradients stay finite at t = 0 (the identity).
+    """
+    r = feats[..., :3]
+    t2 = jnp.sum(r * r, axis=-1)
+    small = t2 < 1e-8
+    safe = jnp.where(small, 1.0, t2)
+    t = jnp.sqrt(safe)
+    a = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / safe)
+    zero = jnp.zeros_like(r[..., 0])
+    K = jnp.stack([jnp.stack([zero, -r[..., 2], r[..., 1]], -1),
+                   jnp.stack([r[..., 2], zero, -r[..., 0]], -1),
+                   jnp.stack([-r[..., 1], r[..., 0], zero], -1)], -2)
+    R = jnp.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    S = jnp.zeros(feats.shape[:-1] + (3, 3), feats.dtype)
+    S = S.at[..., _ROWS, _COLS].set(feats[..., 3:]).at[..., _COLS, _ROWS].set(feats[..., 3:])
+    return R @ S
+
+
+def positions_function(solver: acap.ReconstructionSolver):
+    """``positions(feats) -> (V, 3)`` for unscaled features (V, 9) in JAX, differentiable: T, b = M T, the solve.
+
+    The sparse right-hand-side operator M is a :class:`jax.experimental.sparse.BCOO`; the solve is the scipy
+    factor of ``solver`` (forward and backward, see the module docstring).
+    """
+    n = solver.geometry.n_verts
+    M = jsparse.BCOO.from_scipy_sparse(acap.rhs_operator(solver.geometry).astype(np.float32))
+    shape = jax.ShapeDtypeStruct((n, 3), jnp.float32)
+
+    def _forward(b):
+        return solver.solve(np.asarray(b, np.float64)[None])[0].astype(np.float32)
+
+    def _backward(g):
+        return solver.adjoint(np.asarray(g, np.float64)[None])[0].astype(np.float32)
+
+    @jax.custom_vjp
+    def solve(b):
+        return jax.pure_callback(_forward, shape, b)
+
+    def solve_fwd(b):
+        return solve(b), None
+
+    def solve_bwd(_, g):
+        return (jax.pure_callback(_backward, shape, g),)
+
+    solve.defvjp(solve_fwd, solve_bwd)
+
+    def positions(feats):
+        T = gradients_jax(feats)                              # (V, 3, 3): T[i, alpha, beta]
+        planar = jnp.transpose(T, (2, 0, 1)).reshape(3 * n, 3)  # row beta * V + i, column alpha
+        return solve(M @ planar)
+
+    return positions
+
+
+@dataclass(frozen=True)
+class ControlFit:
+    """Result of a control-point fit (:func:`code_fitter`): ``code`` (K,), ``positions`` (V, 3) (translated
+    onto the targets), ``loss`` per iteration, ``control_error`` (RMS distance at the control points, in the
+    data's units), ``seconds``."""
+
+    code: np.ndarray
+    positions: np.ndarray
+    loss: np.ndarray
+    control_error: float
+    seconds: float
+
+
+def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
+    """A function ``fit(control, targets, code_mean=None, code_std=None, steps=60) -> ControlFit`` that finds
+    the code whose decoded shape meets the targets at the control vertices (the module's objective).
+
+    ``features_of(code (K,)) -> (V, 9)`` unscaled features in JAX (a decoder, or a linear basis in feature space);
+    ``positions_of`` from :func:`positions_function`. In ``fit``: ``control`` (C,) vertex indices, ``targets``
+    (C, 3); ``code_mean``, ``code_std`` (K,) of the training codes (the start and the prior's scale; default 0
+    and 1). L-BFGS (optax, zoom line search) for ``steps`` iterations, one jit-compiled iteration reused for
+    every fit with up to :data:`PAD` control points (more: one compilation per multiple of it).
+    """
+    def objective(u, mean, std, idx, y, mask):
+        x = positions_of(features_of(mean + std * u))[idx]
+        d = (y - x) * mask[:, None]
+        count = jnp.sum(mask)
+        d = (d - jnp.sum(d, axis=0) / count) * mask[:, None]  # the best translation, in closed form
+        return jnp.sum(d * d) / count + prior * jnp.mean(u * u)
+
+    opt = optax.lbfgs()
+
+    @jax.jit
+    def iteration(u, state, mean, std, idx, y, mask):
+        def loss(v):
+            return objective(v, mean, std, idx, y, mask)
+        value, grad = optax.value_and_grad_from_state(loss)(u, state=state)
+        updates, state = opt.update(grad, state, u, value=value, grad=grad, value_fn=loss)
+        return optax.apply_updates(u, updates), state, value
+
+    decode = jax.jit(lambda u, mean, std: positions_of(features_of(mean + std * u)))
+
+    def fit(control, targets, code_mean=None, code_std=None, steps: int = 60) -> ControlFit:
+        control = np.asarray(control, np.int64)
+        targets = np.asarray(targets, np.float64)
+        if targets.shape != (len(control), 3) or not np.isfinite(targets).all():
+            raise ValueError(f"targets must be finite ({len(control)}, 3) positions of the control vertices, "
+                             f"got shape {targets.shape}")
+        mean = jnp.zeros(n_code, jnp.float32) if code_mean is None else jnp.asarray(code_mean, jnp.float32)
+        std = (jnp.ones(n_code, jnp.float32) if code_std is None
+               else jnp.maximum(jnp.asarray(code_std, jnp.float32), 1e-6))
+        # padded to a multiple of PAD points (masked), so that one compilation serves many control-point counts
+        size = -(-len(control) // PAD) * PAD
+        idx = jnp.asarray(np.pad(control, (0, size - len(control))))
+        y = jnp.asarray(np.pad(targets, ((0, size - len(control)), (0, 0))), jnp.float32)
+        mask = jnp.asarray(np.arange(size) < len(control), jnp.float32)
+        started = time.perf_counter()
+        u = jnp.zeros(n_code, jnp.float32)
+        state = opt.init(u)
+        history = []
+        for _ in range(steps):
+            u, state, value = iteration(u, state, mean, std, idx, y, mask)
+            history.append(value)
+        code = np.asarray(mean + std * u, np.float64)
+        x = np.asarray(decode(u, mean, std), np.float64)
+        x += (targets - x[control]).mean(axis=0)
+        error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
+        return ControlFit(code, x, np.asarray(history, np.float64), error, time.perf_counter() - started)
+
+    return fit
+
+
+def model_features_function(model):
+    """``features(z (K,)) -> (V, 9)`` unscaled, in JAX, for a trained :class:`meshae.model.Model`."""
+    params = jax.tree_util.tree_map(jnp.asarray, model.params)
+    op = model._op()
+    lo, hi = (jnp.asarray(a, jnp.float32) for a in model.scaler._affine())
+    limit = model.scaler.LIMIT
+
+    def features(z):
+        X = mm.decode_scaled(params, op, z[None].astype(jnp.float32))[0]
+        return lo + (X + limit) * (hi - lo) / (2 * limit)
+
+    return features
+
+
+def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60) -> ControlFit:
+    """:func:`code_fitter` for an autoencoder: its decoder, solver, and training codes (start and prior)."""
+    codes = getattr(model, "train_codes", None)
+    if codes is None:
+        raise MeshError("this model holds no training codes (model.train_codes); the control-point fit starts "
+                        "from their mean")
+    key = ("control_fitter", prior)
+    if key not in model._cache:
+        solver_fn = _cached_positions(model)
+        model._cache[key] = code_fitter(model_features_function(model), model.n_components, solver_fn, prior=prior)
+    return model._cache[key](control, targets, codes.mean(axis=0), codes.std(axis=0), steps)
+
+
+def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e-3, steps: int = 60) -> ControlFit:
+    """Control-point fit for a fitted baseline of :mod:`meshae.baselines` (PCA, SPLOCS, NaiveACAP).
+
+    On positions the problem is linear: regularised least squares for the weights (the translation eliminated
+    as above), solved exactly. On ACAP features the weights map linearly to features but not to positions, so
+    the same differentiable solve as for the autoencoder is used. ``train_frames`` (N, V, 3): the training
+    shapes, whose weights give the start and the prior's scale (default: weights 0, scale 1).
+    """
+    control = np.asarray(control, np.int64)
+    targets = np.asarray(targets, np.float64)
+    K = method.n_components
+    W_train = None if train_frames is None else method.project(train_frames)
+    mean = np.zeros(K) if W_train is None else W_train.mean(axis=0)
+    std = np.ones(K) if W_train is None else np.maximum(W_train.std(axis=0), 1e-6)
+    if method.space == "positions":
+        started = time.perf_counter()
+        base = method.combine(mean[None])[0]                                   # (V, 3) at the mean weights
+        comps = np.asarray(method.components) * std[:, None, None]             # (K, V, 3) per unit of u
+        A = comps[:, control].transpose(1, 2, 0)                               # (C, 3, K)
+        A = A - A.mean(axis=0)
+        r = targets - base[control]
+        r = r - r.mean(axis=0)
+        C = len(control)
+        lhs = np.einsum("cak,cal->kl", A, A) / C + prior / K * np.eye(K)
+        u = np.linalg.solve(lhs, np.einsum("cak,ca->k", A, r) / C)
+        w = mean + std * u
+        x = method.combine(w[None])[0]
+        x = x + (targets - x[control]).mean(axis=0)
+        error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
+        return ControlFit(w, x, np.array([]), error, time.perf_counter() - started)
+    comps = jnp.asarray(np.asarray(method.components).reshape(K, -1), jnp.float32)
+    offset, scale = _feature_affine(method)
+
+    def features(w):
+        return (offset + (w @ comps) * scale).reshape(-1, 9)
+
+    key = ("control_fitter", prior)
+    if key not in method._cache:
+        if "solver" not in method._cache:
+            method._cache["solver"] = acap.reconstruction_solver(method._cache["rest"], method._cache["faces"],
+                                                                 method.weights)
+        method._cache[key] = code_fitter(features, K, positions_function(method._cache["solver"]), prior=prior)
+    return method._cache[key](control, targets, mean, std, steps)
+
+
+def _feature_affine(method):
+    """(offset (9V,), scale (9V,)) with unscaled features = offset + (W @ components) * scale."""
+    n = len(method._cache["rest"])
+    if hasattr(method, "mean") and method.mean is not None and getattr(method, "scaled", False):   # scaled PCA
+        lo, hi = method._cache["scaler"]._affine()
+        scale = np.tile((hi - lo) / (2 * method._cache["scaler"].LIMIT), n)
+        offset = np.tile(lo, n) + (method.mean.reshape(-1) + method._cache["scaler"].LIMIT) * scale
+        return jnp.asarray(offset, jnp.float32), jnp.asarray(scale, jnp.float32)
+    if hasattr(method, "mean") and method.mean is not None:                                        # unscaled PCA
+        return jnp.asarray(method.mean.reshape(-1), jnp.float32), jnp.ones(9 * n, jnp.float32)
+    rest = method.combine(np.zeros((1, method.n_components)))[0]                                   # SPLOCS
+    return jnp.asarray(rest.reshape(-1), jnp.float32), jnp.ones(9 * n, jnp.float32)
+
+
+def _cached_positions(model):
+    if "positions_fn" not in model._cache:
+        model._cache["positions_fn"] = positions_function(model.solver())
+    return model._cache["positions_fn"]
+
+
+__all__ = ["ControlFit", "code_fitter", "farthest_point_samples", "fit_linear", "fit_model", "gradients_jax",
+           "model_features_function", "positions_function"]

@@ -1,0 +1,133 @@
+"""meshae.control: the differentiable ACAP solve (adjoint, gradients), farthest-point samples, control-point fits."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import data_gen
+import meshae
+from meshae import acap, baselines, control, geodesic, metrics
+
+
+@pytest.fixture(scope="module")
+def bar():
+    return data_gen.twisting_bar(n_verts=200, n_frames=12, seed=0)
+
+
+@pytest.fixture(scope="module")
+def solver(bar):
+    return acap.reconstruction_solver(bar.rest, bar.faces)
+
+
+def test_adjoint_is_the_transpose_of_the_solve(bar, solver):
+    rng = np.random.default_rng(0)
+    b, g = rng.normal(size=(2, 3, bar.n_verts, 3))
+    c = solver.solve(np.zeros_like(b))                      # the affine part: rest centroids
+    lhs = np.sum((solver.solve(b) - c) * g)
+    rhs = np.sum(b * solver.adjoint(g))
+    assert abs(lhs - rhs) <= 1e-12 * abs(lhs)
+
+
+def test_adjoint_on_several_components():
+    seq = data_gen.twisting_bar(n_verts=120, n_frames=2, seed=1)
+    n = seq.n_verts
+    rest = np.concatenate([seq.rest, seq.rest + [0.0, 2.0, 0.0]])
+    faces = np.concatenate([seq.faces, seq.faces + n])
+    s = acap.reconstruction_solver(rest, faces)
+    rng = np.random.default_rng(1)
+    b, g = rng.normal(size=(2, 1, 2 * n, 3))
+    c = s.solve(np.zeros_like(b))
+    assert np.isclose(np.sum((s.solve(b) - c) * g), np.sum(b * s.adjoint(g)), rtol=1e-12)
+
+
+def test_gradients_jax_match_the_library_and_stay_finite_at_the_identity(bar):
+    feats = acap.features(bar.rest, bar.frames, bar.faces)
+    T = np.asarray(control.gradients_jax(jnp.asarray(feats)))
+    np.testing.assert_allclose(T, acap.gradients_from_features(feats), atol=2e-6)
+    near_pi = feats[-1].copy()
+    near_pi[:, :3] *= 1.5
+    np.testing.assert_allclose(np.asarray(control.gradients_jax(jnp.asarray(near_pi))),
+                               acap.gradients_from_features(near_pi), atol=2e-6)
+    identity = jnp.asarray(np.tile(baselines.IDENTITY_FEATURE, (4, 1)), jnp.float32)
+    grad = jax.grad(lambda f: jnp.sum(control.gradients_jax(f) ** 2 * jnp.arange(3.0)))(identity)
+    assert np.isfinite(np.asarray(grad)).all()
+    np.testing.assert_allclose(np.asarray(control.gradients_jax(identity)), np.tile(np.eye(3), (4, 1, 1)), atol=0)
+
+
+def test_positions_function_matches_the_solver_and_its_gradient(bar, solver):
+    feats = acap.features(bar.rest, bar.frames, bar.faces)
+    positions = control.positions_function(solver)
+    q = jnp.asarray(feats[7], jnp.float32)
+    np.testing.assert_allclose(np.asarray(positions(q)), solver(feats[7])[0], atol=2e-6)
+    weights = jnp.asarray(np.random.default_rng(2).normal(size=(bar.n_verts, 3)), jnp.float32)
+
+    def f(x):
+        return jnp.sum(positions(x) * weights)
+
+    grad = np.asarray(jax.jit(jax.grad(f))(q), np.float64)
+    direction = np.random.default_rng(3).normal(size=q.shape)
+    # f is linear in the S channels (T = R S): a central difference there is exact up to float32 rounding
+    direction[:, :3] = 0.0
+    eps = 1e-2
+    fd = (float(f(q + eps * direction)) - float(f(q - eps * direction))) / (2 * eps)
+    assert np.isclose(np.sum(grad * direction), fd, rtol=2e-3)
+    # and in the rotation channels, against a float64 difference of the library's own solve
+    d_rot = np.zeros_like(direction)
+    d_rot[:, :3] = np.random.default_rng(4).normal(size=(bar.n_verts, 3))
+    h = 1e-4
+    w = np.asarray(weights, np.float64)
+    fd_rot = (np.sum(solver(feats[7] + h * d_rot)[0] * w) - np.sum(solver(feats[7] - h * d_rot)[0] * w)) / (2 * h)
+    assert np.isclose(np.sum(grad * d_rot), fd_rot, rtol=2e-3)
+
+
+def test_farthest_point_samples(bar):
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 8, seed=3)
+    assert len(set(ctrl.tolist())) == 8
+    assert ctrl[0] == np.random.default_rng(3).integers(bar.n_verts)
+    d = geodesic.from_sources(bar.rest, bar.faces, ctrl)
+    for k in range(1, 8):          # each sample is the farthest from those before it
+        nearest = d[:k].min(axis=0)
+        assert np.isclose(nearest[ctrl[k]], nearest.max())
+    assert sorted(control.farthest_point_samples(bar.rest, bar.faces, bar.n_verts).tolist()) == \
+        list(range(bar.n_verts))
+    with pytest.raises(ValueError):
+        control.farthest_point_samples(bar.rest, bar.faces, 0)
+
+
+def test_linear_fit_on_positions_recovers_a_shape_in_the_span(bar):
+    pca = baselines.PCA().fit(bar, 4)
+    target = pca.reconstruct(bar.frames[5])[0]
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 12)
+    fit = control.fit_linear(pca, ctrl, target[ctrl] + [0.3, 0.0, 0.0], prior=1e-9)   # any translation
+    np.testing.assert_allclose(fit.positions - [0.3, 0.0, 0.0], target, atol=1e-5)
+    assert fit.control_error < 1e-6
+
+
+@pytest.fixture(scope="module")
+def trained(bar):
+    return meshae.fit(bar, n_components=3, steps=300, progress=False)
+
+
+def test_latent_fit_recovers_a_decoded_shape(bar, trained):
+    z_true = trained.train_codes[9]
+    target = trained.decode(z_true)[0]
+    start = trained.decode(trained.train_codes.mean(axis=0))[0]
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 20)
+    fit = control.fit_model(trained, ctrl, target[ctrl], prior=1e-6)
+    assert fit.loss[-1] < 0.05 * fit.loss[0]
+    assert metrics.e_rms(target, fit.positions) < 0.05 * metrics.e_rms(target, start)
+    assert fit.code.shape == (3,)
+    with pytest.raises(ValueError, match="targets"):
+        control.fit_model(trained, ctrl, target[ctrl][:-1])
+
+
+def test_acap_basis_fit_goes_through_the_solve(bar):
+    pca = baselines.PCA(space="acap").fit(bar, 3)
+    target = pca.reconstruct(bar.frames[8])[0]
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 20)
+    fit = control.fit_linear(pca, ctrl, target[ctrl], train_frames=bar.frames, prior=1e-6)
+    start = pca.decode(np.zeros((1, 3)))[0]
+    assert metrics.e_rms(target, fit.positions) < 0.05 * metrics.e_rms(target, start)
