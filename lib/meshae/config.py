@@ -29,7 +29,7 @@ FAST_SIZES = {
     "bumps": {"n_verts": 600, "n_frames": 20},
 }
 
-#: Sizes for notebook 09, which trains the autoencoder and five baselines some thirteen times: at full mode
+#: Sizes for notebooks 09 and 10, which train the autoencoder and five baselines many times: at full mode
 #: smaller than FULL_SIZES so that the whole course still runs in 20 minutes (fast mode uses FAST_SIZES).
 EVALUATION_SIZES = {
     "twisting_bar": {"n_verts": 1200, "n_frames": 40},
@@ -55,16 +55,15 @@ def fast_mode() -> bool:
 
 def dataset_size(name: str) -> dict:
     """``{"n_verts": ..., "n_frames": ...}`` for dataset ``name`` in the current mode."""
-    table = FAST_SIZES if fast_mode() else FULL_SIZES
-    try:
-        return dict(table[name])
-    except KeyError:
-        raise KeyError(f"unknown dataset {name!r}; known: {sorted(table)}") from None
+    return _size(FAST_SIZES if fast_mode() else FULL_SIZES, name)
 
 
 def evaluation_size(name: str) -> dict:
-    """``{"n_verts": ..., "n_frames": ...}`` for dataset ``name`` in notebook 09's many-model evaluation."""
-    table = FAST_SIZES if fast_mode() else EVALUATION_SIZES
+    """``{"n_verts": ..., "n_frames": ...}`` for dataset ``name`` in the many-model notebooks (09, 10)."""
+    return _size(FAST_SIZES if fast_mode() else EVALUATION_SIZES, name)
+
+
+def _size(table: dict, name: str) -> dict:
     try:
         return dict(table[name])
     except KeyError:

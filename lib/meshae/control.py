@@ -230,7 +230,12 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
     control = np.asarray(control, np.int64)
     targets = np.asarray(targets, np.float64)
     K = method.n_components
-    W_train = None if train_frames is None else method.project(train_frames)
+    W_train = None
+    if train_frames is not None:      # the training weights, computed once per training set
+        cached = method._cache.get("control_train_weights")
+        if cached is None or cached[0] is not train_frames:
+            method._cache["control_train_weights"] = (train_frames, method.project(train_frames))
+        W_train = method._cache["control_train_weights"][1]
     mean = np.zeros(K) if W_train is None else W_train.mean(axis=0)
     std = np.ones(K) if W_train is None else np.maximum(W_train.std(axis=0), 1e-6)
     if method.space == "positions":
