@@ -30,9 +30,11 @@ install: $(STAMP)
 lint: install
 	$(PY) -m ruff check .
 
-# One pytest run for unit tests and notebooks, so CI reads one closing line.
+# One pytest run for unit tests and notebooks, so CI reads one closing line. Two workers (pytest-xdist), one
+# test file or notebook each at a time: measured on 2 cores, 6 min 12 s against 8 min 47 s in one process
+# (much of a notebook's time is single-threaded Python between JAX's multithreaded products).
 test: lint
-	MESHAE_FAST=1 $(PY) -m pytest tests notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider
+	MESHAE_FAST=1 $(PY) -m pytest tests notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider -n 2 --dist loadfile
 
 unit: install
 	MESHAE_FAST=1 $(PY) -m pytest tests
