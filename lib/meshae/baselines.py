@@ -119,16 +119,18 @@ class PCA:
         W = np.atleast_2d(np.asarray(W, np.float64))
         return self.mean + np.tensordot(W, self.components, axes=1)
 
+    def decode_features(self, W) -> np.ndarray:
+        """Unscaled ACAP features (N, V, 9) of the shapes with weights W (N, K) (``space="acap"`` only)."""
+        if self.space != "acap":
+            raise ValueError("decode_features needs a basis on ACAP features (space='acap')")
+        Y = self.combine(W)
+        return self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
+
     def decode(self, W) -> np.ndarray:
         """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
-        Y = self.combine(W)
         if self.space == "positions":
-            return Y
-        if "solver" not in self._cache:
-            self._cache["solver"] = acap.reconstruction_solver(self._cache["rest"], self._cache["faces"],
-                                                               self.weights)
-        feats = self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
-        return self._cache["solver"](feats)
+            return self.combine(W)
+        return _solver(self._cache, self.weights)(self.decode_features(W))
 
     def reconstruct(self, frames) -> np.ndarray:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
@@ -251,16 +253,25 @@ class SPLOCS:
         self._check_fitted()
         return _splocs.splocs_combine(self.result, W)
 
+    def decode_features(self, W) -> np.ndarray:
+        """Unscaled ACAP features (N, V, 9) of the shapes with weights W (N, K) (``space="acap"`` only)."""
+        if self.space != "acap":
+            raise ValueError("decode_features needs a basis on ACAP features (space='acap')")
+        return self.combine(W)
+
     def decode(self, W) -> np.ndarray:
         """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
-        Y = self.combine(W)
         if self.space == "positions":
-            return Y
-        if "solver" not in self._cache:
-            self._cache["solver"] = acap.reconstruction_solver(self._cache["rest"], self._cache["faces"],
-                                                               self.weights)
-        return self._cache["solver"](Y)
+            return self.combine(W)
+        return _solver(self._cache, self.weights)(self.decode_features(W))
 
     def reconstruct(self, frames) -> np.ndarray:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
         return self.decode(self.project(frames))
+
+
+def _solver(cache: dict, weights: str) -> acap.ReconstructionSolver:
+    """The rest mesh's reconstruction solver, factored on first use and kept in a method's cache."""
+    if "solver" not in cache:
+        cache["solver"] = acap.reconstruction_solver(cache["rest"], cache["faces"], weights)
+    return cache["solver"]

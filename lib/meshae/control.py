@@ -29,7 +29,7 @@ import numpy as np
 import optax
 from jax.experimental import sparse as jsparse
 
-from . import acap, geodesic
+from . import acap, baselines, geodesic
 from . import model as mm
 from .errors import MeshError
 
@@ -254,33 +254,19 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
         x = x + (targets - x[control]).mean(axis=0)
         error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
         return ControlFit(w, x, np.array([]), error, time.perf_counter() - started)
-    comps = jnp.asarray(np.asarray(method.components).reshape(K, -1), jnp.float32)
-    offset, scale = _feature_affine(method)
+    # the unscaled features are affine in the weights: F(w) = F(0) + w G, with G's rows read off the basis itself
+    F0 = method.decode_features(np.zeros((1, K)))[0].reshape(-1)
+    G = method.decode_features(np.eye(K)).reshape(K, -1) - F0
+    F0, G = jnp.asarray(F0, jnp.float32), jnp.asarray(G, jnp.float32)
 
     def features(w):
-        return (offset + (w @ comps) * scale).reshape(-1, 9)
+        return (F0 + w @ G).reshape(-1, 9)
 
     key = ("control_fitter", prior)
     if key not in method._cache:
-        if "solver" not in method._cache:
-            method._cache["solver"] = acap.reconstruction_solver(method._cache["rest"], method._cache["faces"],
-                                                                 method.weights)
-        method._cache[key] = code_fitter(features, K, positions_function(method._cache["solver"]), prior=prior)
+        solver = baselines._solver(method._cache, method.weights)
+        method._cache[key] = code_fitter(features, K, positions_function(solver), prior=prior)
     return method._cache[key](control, targets, mean, std, steps)
-
-
-def _feature_affine(method):
-    """(offset (9V,), scale (9V,)) with unscaled features = offset + (W @ components) * scale."""
-    n = len(method._cache["rest"])
-    if hasattr(method, "mean") and method.mean is not None and getattr(method, "scaled", False):   # scaled PCA
-        lo, hi = method._cache["scaler"]._affine()
-        scale = np.tile((hi - lo) / (2 * method._cache["scaler"].LIMIT), n)
-        offset = np.tile(lo, n) + (method.mean.reshape(-1) + method._cache["scaler"].LIMIT) * scale
-        return jnp.asarray(offset, jnp.float32), jnp.asarray(scale, jnp.float32)
-    if hasattr(method, "mean") and method.mean is not None:                                        # unscaled PCA
-        return jnp.asarray(method.mean.reshape(-1), jnp.float32), jnp.ones(9 * n, jnp.float32)
-    rest = method.combine(np.zeros((1, method.n_components)))[0]                                   # SPLOCS
-    return jnp.asarray(rest.reshape(-1), jnp.float32), jnp.ones(9 * n, jnp.float32)
 
 
 def _cached_positions(model):
