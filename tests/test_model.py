@@ -3,6 +3,8 @@ is reproducible (same seed, resumed checkpoints: bitwise), divergence and bad in
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -174,9 +176,9 @@ def test_same_seed_same_model_other_seed_other_model(bar, trained):
     assert not np.array_equal(other.params["C"], trained.params["C"])
 
 
-@pytest.mark.parametrize("batch_size", [None, 5])
-def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_size):
-    kw = dict(n_components=3, progress=False, checkpoint_every=4, batch_size=batch_size)
+@pytest.mark.parametrize("batch_size, optimizer", [(None, "adam"), (5, "adam"), (None, "lbfgs")])
+def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_size, optimizer):
+    kw = dict(n_components=3, progress=False, checkpoint_every=4, batch_size=batch_size, optimizer=optimizer)
     full = mm.fit(bar, steps=10, checkpoint_dir=tmp_path / "a", **kw)
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == \
         ["step_000004.npz", "step_000008.npz", "step_000010.npz"]
@@ -190,6 +192,46 @@ def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_si
     # a checkpoint is a model file too
     at8 = meshae.model.Model.load(tmp_path / "a" / "step_000008.npz")
     assert len(at8.history["total"]) == 8 and np.array_equal(at8.history["total"], full.history["total"][:8])
+
+
+def test_lbfgs_minimises_eq8_further_than_adam_in_as_many_steps(bar):
+    """The opt-in optimiser minimises the same loss: measured here 19.8 (Adam) against 1.53 (L-BFGS) after 150 steps."""
+    adam = mm.fit(bar, n_components=3, steps=150, progress=False)
+    lbfgs = mm.fit(bar, n_components=3, steps=150, progress=False, optimizer="lbfgs")
+    assert lbfgs.settings["optimizer"] == "lbfgs" and adam.settings["optimizer"] == "adam"
+    assert lbfgs.history["total"][0] == adam.history["total"][0]  # the same initialisation and objective
+    assert lbfgs.history["total"][-1] < adam.history["total"][-1] / 4, (lbfgs.history["total"][-1],
+                                                                       adam.history["total"][-1])
+    # every logged term is Eq. 8's at the parameters before the update, as with Adam
+    params = jax.tree_util.tree_map(jnp.asarray, lbfgs.params)
+    X = jnp.asarray(lbfgs.scaler.transform(acap.features(bar.rest, bar.frames, bar.faces)), jnp.float32)
+    lam = jnp.asarray(np.clip((geodesic.distances(bar.rest, bar.faces) - 0.2) / 0.2, 0, 1), jnp.float32)
+    final = mm.loss_terms(params, conv.neighbour_mean_operator(bar.faces, bar.n_verts), lam, X)
+    assert float(final["total"]) <= lbfgs.history["total"][-1] * (1 + 1e-5)
+
+
+def test_lbfgs_refuses_mini_batches_and_unknown_optimizers_are_named(bar):
+    with pytest.raises(ValueError, match="full batch"):
+        mm.fit(bar, n_components=3, steps=2, progress=False, optimizer="lbfgs", batch_size=4)
+    with pytest.raises(ValueError, match="optimizer must be one of"):
+        mm.fit(bar, n_components=3, steps=2, progress=False, optimizer="sgd")
+
+
+def test_an_adam_checkpoint_from_before_the_optimizer_setting_still_resumes(bar, tmp_path):
+    kw = dict(n_components=3, progress=False, checkpoint_every=2)
+    full = mm.fit(bar, steps=4, **kw)
+    mm.fit(bar, steps=2, checkpoint_dir=tmp_path, **kw)
+    path = tmp_path / "step_000002.npz"
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    settings = json.loads(str(arrays["settings"]))
+    del settings["optimizer"]
+    arrays["settings"] = np.array(json.dumps(settings))
+    np.savez(path, **arrays)
+    resumed = mm.fit(bar, steps=4, resume=path, checkpoint_dir=tmp_path, **kw)
+    assert np.array_equal(resumed.params["C"], full.params["C"])
+    with pytest.raises(ValueError, match="optimizer='adam' \\(now 'lbfgs'\\)"):
+        mm.fit(bar, steps=4, resume=path, optimizer="lbfgs", **kw)
 
 
 def test_checkpoints_never_overwrite_another_run(bar, tmp_path):

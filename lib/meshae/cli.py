@@ -40,6 +40,8 @@ from .errors import MeshError
 USER_ERROR, FAILED = 2, 1
 #: File names inside a ``fit`` output folder.
 MODEL_FILE, REPORT_FILE, CODES_FILE, COMPONENTS_DIR = "model.npz", "report.json", "codes.npy", "components"
+#: ``meshae.model.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (a test keeps them equal).
+OPTIMIZERS = ("adam", "lbfgs")
 #: Components drawn in the gallery picture (all are written as meshes and single PNGs).
 GALLERY_SIZE = 12
 
@@ -95,7 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="latent dimension K (the paper: 50)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (must not exist or "
                    "be empty, unless --force)")
-    p.add_argument("--steps", type=_positive_int, default=2000, help="Adam steps (default 2000, the authors')")
+    p.add_argument("--steps", type=_positive_int, default=2000, help="optimiser steps (default 2000, the authors' "
+                   "for Adam)")
+    p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
+                   "lbfgs (L-BFGS with a line search: a lower loss in fewer steps, each step costing 2-3 of Adam's)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
     split = p.add_mutually_exclusive_group()
@@ -200,9 +205,9 @@ def cmd_fit(args) -> None:
         raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
     loaded = time.perf_counter()
     _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
-               f"K={args.components}, {args.steps} steps")
+               f"K={args.components}, {args.steps} {args.optimizer} steps")
     model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                   progress=not args.quiet)
+                   optimizer=args.optimizer, progress=not args.quiet)
     trained = time.perf_counter()
     codes = model.encode(seq.frames[train])
     error = {"train": metrics.e_rms(seq.frames[train], model.decode(codes))}

@@ -41,6 +41,10 @@ Departures from the authors' released code (none changes the model or the loss):
   Exact identities (linearity); only the speed changes.
 - ``batch_size`` allows mini-batches (each step draws its batch from ``(seed, step)``, so resuming still
   reproduces); the default ``None`` is the authors' full batch.
+- ``optimizer="lbfgs"`` (opt-in; the default is the authors' Adam) minimises the same Eq. 8 with optax's
+  L-BFGS and its zoom line search, full batch. Measured (notebook 06, section 6): in 500 iterations it reaches
+  a 3-8x lower Eq. 8 than 2000 Adam steps (an iteration costs 2-3 evaluations of the loss), which tells
+  apart what the optimiser leaves on the table from what the objective itself allows.
 """
 
 from __future__ import annotations
@@ -67,6 +71,9 @@ from .sequence import MeshSequence
 MU = 9
 #: Loss terms recorded per step in :attr:`Model.history` (and shown on the progress bar).
 LOSS_TERMS = ("total", "reconstruction", "omega", "z_penalty")
+
+#: What :func:`fit` can minimise Eq. 8 with: the authors' Adam, or L-BFGS (a departure, opt-in).
+OPTIMIZERS = ("adam", "lbfgs")
 #: File format tag stored in every model and checkpoint file.
 FORMAT = "meshae.Model/1"
 
@@ -241,6 +248,34 @@ def make_step(optimizer, hyper: dict):
     return step
 
 
+def make_lbfgs_step(optimizer, hyper: dict):
+    """One L-BFGS iteration: the same signature and ``terms`` as :func:`make_step`'s step.
+
+    ``optimizer`` is ``optax.lbfgs()`` (zoom line search). The value and gradient at the current parameters
+    come from the line search of the previous iteration (``optax.value_and_grad_from_state``), so an
+    iteration costs the line search's evaluations plus one forward pass for the logged loss terms.
+    """
+    frozen = tuple(sorted(hyper.items()))
+
+    @jax.jit
+    def update(params, opt_state, op, lam, X, XX):
+        def value(p):
+            return _total(p, op, lam, X, XX, frozen)[0]
+        v, g = optax.value_and_grad_from_state(value)(params, state=opt_state)
+        updates, opt_state = optimizer.update(g, opt_state, params, value=v, grad=g, value_fn=value)
+        return optax.apply_updates(params, updates), opt_state
+
+    terms = jax.jit(lambda params, op, lam, X, XX: _total(params, op, lam, X, XX, frozen)[1])
+
+    def step(params, opt_state, op, lam, X, XX):
+        before = terms(params, op, lam, X, XX)
+        params, opt_state = update(params, opt_state, op, lam, X, XX)
+        return params, opt_state, before
+
+    step.update, step.terms, step.hyper = update, terms, frozen
+    return step
+
+
 # --- the trained model -------------------------------------------------------------------------------------
 
 @dataclass(eq=False)
@@ -248,13 +283,13 @@ class Model:
     """A trained autoencoder on one reference mesh.
 
     Attributes: ``rest`` (V, 3) and ``faces`` (F, 3) of the reference mesh; ``scaler`` (the
-    :class:`meshae.acap.FeatureScaler` fitted on the training features); ``params`` (numpy float32 pytree,
-    see :func:`init_params`); ``settings`` (dict: n_components, layers, weights, lambda1, lambda2, theta,
-    d_min, d_max, learning_rate, batch_size, seed, steps); ``history`` (dict of (steps,) float64 arrays, one per
-    :data:`LOSS_TERMS`, the loss before each update); ``train_seconds`` (the whole :func:`fit`) and ``timings``
-    (seconds per phase: ``features``, ``geodesics``, ``compile``, ``training``); ``train_codes`` (N_train, K),
-    the latent codes Z of the training shapes under the final parameters (what Sec. 5's component analysis
-    takes its Z_min, Z_max from), or None.
+    :class:`meshae.acap.FeatureScaler` fitted on the training features); ``params`` (numpy float32 pytree, see
+    :func:`init_params`); ``settings`` (dict: n_components, layers, weights, lambda1, lambda2, theta, d_min, d_max,
+    learning_rate, batch_size, seed, init_std, optimizer, steps); ``history`` (dict of (steps,) float64 arrays, one
+    per :data:`LOSS_TERMS`, the loss before each update); ``train_seconds`` (the whole :func:`fit`) and ``timings``
+    (seconds per phase: ``features``, ``geodesics``, ``compile``, ``training``); ``train_codes`` (N_train, K), the
+    latent codes Z of the training shapes under the final parameters (what Sec. 5's component analysis takes its
+    Z_min, Z_max from), or None.
     """
 
     rest: np.ndarray
@@ -547,6 +582,7 @@ def _load_checkpoint(path, optimizer, params, fingerprint: str, settings: dict):
         raise MeshError(f"{path}: this checkpoint was made from other training data (another mesh, other frames "
                         "or other feature settings); it cannot resume this run")
     saved = json.loads(str(arrays["settings"]))
+    saved.setdefault("optimizer", "adam")  # checkpoints written before the option existed were Adam's
     differ = [k for k in settings if k != "steps" and saved.get(k) != settings[k]]
     if differ:
         raise ValueError(f"{path}: the checkpoint was trained with other settings: "
@@ -568,8 +604,8 @@ def _load_checkpoint(path, optimizer, params, fingerprint: str, settings: dict):
 def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layers: int = 1,
         learning_rate: float = 1e-3, batch_size: int | None = None, lambda1: float = 0.5, lambda2: float = 0.5,
         theta: float = 5.0, d_min: float = 0.2, d_max: float = 0.4, weights: str = acap.DEFAULT_WEIGHTS,
-        init_std: float = 0.02, features=None, distances=None, checkpoint_every: int = 200, checkpoint_dir=None,
-        resume=None, progress: bool = True) -> Model:
+        init_std: float = 0.02, optimizer: str = "adam", features=None, distances=None,
+        checkpoint_every: int = 200, checkpoint_dir=None, resume=None, progress: bool = True) -> Model:
     """Train the autoencoder of Sec. 4 on a set of shapes and return the :class:`Model`.
 
     Parameters
@@ -580,6 +616,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         ``meshae.config.train_steps()``). seed : initialisation (and mini-batch) seed.
     layers : convolution layers (9 -> 9 each; the last encoder layer linear when >= 2).
     learning_rate, batch_size : Adam's rate (1e-3) and shapes per step (None: full batch, the authors').
+    optimizer : "adam" (the authors') or "lbfgs" (optax's L-BFGS with a zoom line search: full batch only, its
+        step lengths come from the line search, so ``learning_rate`` is not used; ``steps`` counts iterations).
     lambda1, lambda2, theta, d_min, d_max : Eq. 8's weights, Eq. 7's theta, Eq. 5's ramp.
     weights : the ACAP edge weights (features and reconstruction use the same).
     init_std : standard deviation of the initial weights (the authors': 0.02).
@@ -592,8 +630,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         was never interrupted.
     progress : show a tqdm bar with the loss terms.
 
-    Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, a
-    checkpoint of other data; :class:`DivergenceError` when the loss becomes non-finite (naming the step).
+    Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
+    unknown optimizer or L-BFGS with mini-batches, a checkpoint of other data or other settings;
+    :class:`DivergenceError` when the loss becomes non-finite (naming the step).
     """
     started = time.perf_counter()
     seq = _as_sequence(data)
@@ -607,6 +646,11 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
             raise ValueError(f"batch_size {batch_size} exceeds the {seq.n_frames} training shapes")
     if not (learning_rate > 0 and np.isfinite(learning_rate)):
         raise ValueError(f"learning_rate must be a positive number, got {learning_rate}")
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
+    if optimizer == "lbfgs" and batch_size is not None:
+        raise ValueError("optimizer='lbfgs' needs the full batch (its line search compares losses of one "
+                         f"objective); got batch_size={batch_size}")
     if not (init_std > 0 and np.isfinite(init_std)):
         raise ValueError(f"init_std must be a positive number, got {init_std}")
     if checkpoint_dir is not None:
@@ -636,12 +680,17 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     settings = {"n_components": n_components, "layers": layers, "weights": weights, "lambda1": float(lambda1),
                 "lambda2": float(lambda2), "theta": float(theta), "d_min": float(d_min), "d_max": float(d_max),
                 "learning_rate": float(learning_rate), "batch_size": batch_size, "seed": int(seed),
-                "init_std": float(init_std), "steps": steps}
+                "init_std": float(init_std), "optimizer": optimizer, "steps": steps}
     hyper = {"lambda1": float(lambda1), "lambda2": float(lambda2), "theta": float(theta)}
-    optimizer = optax.adam(learning_rate)
+    if optimizer == "adam":
+        opt = optax.adam(learning_rate)
+        step_fn = make_step(opt, hyper)
+    else:
+        opt = optax.lbfgs()
+        step_fn = make_lbfgs_step(opt, hyper)
     key = jax.random.PRNGKey(seed)
     params = init_params(jax.random.fold_in(key, 0), seq.n_verts, n_components, layers, std=init_std)
-    opt_state = optimizer.init(params)
+    opt_state = opt.init(params)
     fingerprint = _fingerprint(X, seq.faces)
     history = {k: np.full(steps, np.nan) for k in LOSS_TERMS}
     start = 0
@@ -651,7 +700,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
             path = latest_checkpoint(path)
             if path is None:
                 raise MeshError(f"{resume}: no checkpoint ({_CHECKPOINT_GLOB}) to resume from")
-        saved, opt_state, start = _load_checkpoint(path, optimizer, params, fingerprint, settings)
+        saved, opt_state, start = _load_checkpoint(path, opt, params, fingerprint, settings)
         if start > steps:
             raise ValueError(f"{path}: the checkpoint is at step {start}, beyond steps={steps}")
         params = jax.tree_util.tree_map(jnp.asarray, saved.params)
@@ -663,7 +712,6 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
 
     X_all = jnp.asarray(X)
     XX_all = stacked_input(op, X_all)
-    step_fn = make_step(optimizer, hyper)
     bar = _progress(steps, start, progress)
     model = Model(seq.rest, seq.faces, scaler, {}, settings, history, timings=timings)
     try:
@@ -683,7 +731,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
                 raise DivergenceError(
                     f"training diverged at step {s + 1} of {steps}: the loss became {values['total']} ("
                     + ", ".join(f"{k} {values[k]:.4g}" for k in LOSS_TERMS[1:])
-                    + f"); learning_rate={learning_rate} may be too large", step=s + 1)
+                    + (f"); learning_rate={learning_rate} may be too large" if optimizer == "adam" else ")"),
+                    step=s + 1)
             bar.update(1)
             if s % 10 == 9 or s == steps - 1:
                 bar.set_postfix({k: f"{values[k]:.4g}" for k in LOSS_TERMS}, refresh=False)
