@@ -71,6 +71,19 @@ def matmul_flops_per_s(repeats: int) -> float:
     return 2 * 2048**3 / seconds
 
 
+def fc_products_s(n_frames: int, n_verts: int, n_components: int, repeats: int) -> float:
+    """The six products with C that every step needs (z = C f and the decoder's C-side product forward, two
+    each backward), each timed alone at the step's shapes: what the step would take if nothing else cost."""
+    B, W, K = n_frames, MU * n_verts, n_components
+    keys = jax.random.split(jax.random.PRNGKey(2), 4)
+    F, G = (jax.random.normal(k, (B, W), jnp.float32) for k in keys[:2])
+    C = jax.random.normal(keys[2], (K, W), jnp.float32)
+    Z = jax.random.normal(keys[3], (B, K), jnp.float32)
+    products = [(lambda F, C: F @ C.T, F, C), (lambda Z, C: Z @ C, Z, C), (lambda Z, G: Z.T @ G, Z, G),
+                (lambda G, C: G @ C.T, G, C), (lambda Z, C: Z @ C, Z, C), (lambda Z, F: Z.T @ F, Z, F)]
+    return sum(median_s(jax.jit(fn), *args, repeats=repeats) for fn, *args in products)
+
+
 def _flops(compiled) -> float:
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
@@ -139,6 +152,7 @@ def main():
     s = step_benchmark(args.n_verts, args.n_frames, args.components, args.repeats)
     rate_after = matmul_flops_per_s(max(5, args.repeats // 2))
     rate = max(rate, rate_after)
+    fc_s = fc_products_s(s["B"], s["V"], s["K"], args.repeats)
     flops = s["xla_flops"] if np.isfinite(s["xla_flops"]) else s["analytic_fc_flops"]
     floor = flops / rate
     print(f"\nOne training step, articulated body V = {s['V']}, {s['B']} shapes, K = {s['K']}, one conv layer:")
@@ -148,6 +162,9 @@ def main():
     print(f"  float32 matmul rate (2048^3)         {rate / 1e9:9.1f} GFLOP/s (best of before/after)")
     print(f"  floor = flops / rate                 {1e3 * floor:9.2f} ms")
     print(f"  step / floor                         {s['step_s'] / floor:9.2f} x")
+    print(f"  the six products with C, each alone  {1e3 * fc_s:9.2f} ms "
+          f"({s['analytic_fc_flops'] / fc_s / 1e9:.0f} GFLOP/s; {fc_s / floor:.2f} x the floor)")
+    print(f"  step / those products                {s['step_s'] / fc_s:9.2f} x")
     print(f"  => {args.fit_steps} steps: {args.fit_steps * s['step_s']:.1f} s of training")
     if args.skip_fits:
         return

@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_positive_int, default=2000, help="optimiser steps (default 2000, the authors' "
                    "for Adam)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
-                   "lbfgs (L-BFGS with a line search: a lower loss in fewer steps, each step costing 2-3 of Adam's)")
+                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing 4-8 of Adam's)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
     split = p.add_mutually_exclusive_group()

@@ -42,9 +42,12 @@ Departures from the authors' released code (none changes the model or the loss):
 - ``batch_size`` allows mini-batches (each step draws its batch from ``(seed, step)``, so resuming still
   reproduces); the default ``None`` is the authors' full batch.
 - ``optimizer="lbfgs"`` (opt-in; the default is the authors' Adam) minimises the same Eq. 8 with optax's
-  L-BFGS and its zoom line search, full batch. Measured (notebook 06, section 6): in 500 iterations it reaches
-  a 3-8x lower Eq. 8 than 2000 Adam steps (an iteration costs 2-3 evaluations of the loss), which tells
-  apart what the optimiser leaves on the table from what the objective itself allows.
+  L-BFGS and its zoom line search, full batch: a diagnostic of what Adam leaves on the table (notebook 06,
+  section 6). Measured with 2000 iterations against Adam's 2000 steps (K = N_train / 2, the splits of notebook
+  06): Eq. 8 at the end 1.76 against 14.3 (bar, 500 vertices), 6.08 against 16.7 (body, 800), 4.57 against
+  41.2 (bar, 2400), 12.7 against 18.9 (body, 3000). An iteration costs several Adam steps (2000 took 10-12 s
+  against 3 s on the small bar, about 8x Adam's time on the large body), and after 500 iterations the large
+  body was still above Adam's 2000 steps (28.4 against 18.9).
 """
 
 from __future__ import annotations
