@@ -11,7 +11,9 @@ Run: ``.venv/bin/python benchmarks/train.py [--n-verts 2200] [--n-frames 70] [--
    connected layer dominates, z = C f and f_hat = C^T z forward and two products each backward,
    12 B K mu V flops.
 3. This machine's float32 matrix-product rate (2048^3, the same run) and the floor = flops / rate; the
-   ratio step time / floor (goal: within 3x).
+   ratio step time / floor (goal: within 3x). Then the six products with C that no formulation avoids, each
+   timed alone at the step's shapes: their sum against the floor says how much of the goal XLA's products on
+   these skinny shapes leave for everything else.
 4. Whole ``meshae.fit`` calls (features, geodesics, operator, training; progress bar off) at that size with
    ``--fit-steps`` steps and at ``--big-verts`` vertices with ``--big-steps`` steps, each in a fresh
    subprocess so that its peak resident memory (``ru_maxrss``) is its own; the time split by phase
@@ -34,6 +36,12 @@ backward, fused by XLA with the transposition back to (K, V, 9) and the other co
 (75 ms at V = 10,000: strided reads, which is why the step grows 7x for 4.5x the vertices); the first
 layer's (B V, 18) x (18, 9) product ~6 ms (YNNPACK is slow on this skinny shape); the rest elementwise passes
 of 1-2 ms each. Compiling the update together with the gradient made the step 1.9x slower (model.make_step).
+
+Re-measured 2026-12-15 (nothing else running): step 45.3 ms, 1119 MFLOP, matmul 211 GFLOP/s, floor 5.3 ms,
+step / floor 8.6x; the six products with C alone 14.0 ms (59 GFLOP/s), 2.64x the floor by themselves, so a
+step within 3x would leave under 2 ms for the two convolutions, tanh, Omega and Adam: not reachable with these
+products. Tried and not adopted: the 9 x 9 channel products unrolled into fused multiply-adds with a custom
+VJP (faster alone, 2x on (50 x 2200, 9)): the whole step went from 45 to 87 ms.
 """
 
 from __future__ import annotations
