@@ -67,6 +67,11 @@ def test_acap_pca_uses_the_feature_space(bar):
     assert np.abs(a - b).max() > 1e-6
     pca = baselines.PCA(space="acap").fit(bar, 2)
     assert pca.components.shape == (2, bar.n_verts, 9)
+    W = pca.project(bar.frames[:2])
+    np.testing.assert_array_equal(pca.decode(W), pca.solver()(pca.decode_features(W)))
+    assert pca.solver() is pca.solver()                                  # factored once per fit
+    with pytest.raises(ValueError, match="positions"):
+        baselines.PCA().fit(bar, 2).solver()
 
 
 def test_bad_input(bar):

@@ -131,3 +131,17 @@ def test_acap_basis_fit_goes_through_the_solve(bar):
     fit = control.fit_linear(pca, ctrl, target[ctrl], train_frames=bar.frames, prior=1e-6)
     start = pca.decode(np.zeros((1, 3)))[0]
     assert metrics.e_rms(target, fit.positions) < 0.05 * metrics.e_rms(target, start)
+
+
+def test_a_basis_fitted_again_gets_a_fresh_fitter_and_fresh_training_weights(bar):
+    """The compiled fitter and the training weights are remembered per basis, and forgotten when it is refitted."""
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 20)
+    target = bar.frames[8]
+    pca = baselines.PCA(space="acap").fit(bar, 3)
+    control.fit_linear(pca, ctrl, target[ctrl], train_frames=bar.frames, steps=5)
+    pca.fit(bar.subset(slice(0, 6)), 2)                                  # another K: an old fitter would fail
+    fresh = baselines.PCA(space="acap").fit(bar.subset(slice(0, 6)), 2)
+    again = control.fit_linear(pca, ctrl, target[ctrl], train_frames=bar.frames[:6], steps=20)
+    new = control.fit_linear(fresh, ctrl, target[ctrl], train_frames=bar.frames[:6], steps=20)
+    np.testing.assert_allclose(again.positions, new.positions, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(again.code, new.code)

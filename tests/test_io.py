@@ -355,3 +355,31 @@ def test_load_is_fast_for_a_long_sequence(tmp_path):
     back = mio.load_sequence(tmp_path)
     assert time.perf_counter() - start < 4.0
     np.testing.assert_array_equal(back.frames, seq.frames)
+
+
+@pytest.mark.parametrize("fmt", ["obj", "ply", "off"])
+def test_save_mesh_writes_one_file_that_reads_back_bit_for_bit(tmp_path, fmt):
+    seq = _sequence(n_frames=1, parts=False)
+    path = mio.save_mesh(tmp_path / "sub" / f"shape.{fmt}", seq.frames[0], seq.faces)
+    back = mio.load_sequence([path], rest=path)
+    assert np.array_equal(back.frames[0], seq.frames[0]) and np.array_equal(back.faces, seq.faces)
+    with pytest.raises(MeshError, match="exists"):
+        mio.save_mesh(path, seq.rest, seq.faces)
+    assert np.array_equal(mio.load_sequence([path], rest=path).frames[0], seq.frames[0])   # untouched
+    mio.save_mesh(path, seq.rest, seq.faces, overwrite=True)
+    assert np.array_equal(mio.load_sequence([path], rest=path).frames[0], seq.rest)
+    assert [p.name for p in path.parent.iterdir()] == [path.name]                   # no temporary left
+
+
+def test_save_mesh_refuses_an_unknown_extension_and_bad_arrays(tmp_path):
+    seq = _sequence(n_frames=1, parts=False)
+    with pytest.raises(MeshError, match=r"shape\.stl.*extension"):
+        mio.save_mesh(tmp_path / "shape.stl", seq.rest, seq.faces)
+    with pytest.raises(MeshError, match=r"\(V, 3\)"):
+        mio.save_mesh(tmp_path / "shape.obj", seq.rest[:, :2], seq.faces)
+    assert not any(tmp_path.iterdir())
+
+
+def test_natural_order_numbers_runs_of_digits_by_value():
+    names = ["frame10.obj", "frame2.obj", "Frame1.obj", "frame2b.obj"]
+    assert [p.name for p in mio.natural_order(names)] == ["Frame1.obj", "frame2.obj", "frame2b.obj", "frame10.obj"]

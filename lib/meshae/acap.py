@@ -358,7 +358,9 @@ class FeatureScaler:
         self.s_max = float(feats[..., 3:].max()) + self.WIDEN
         return self
 
-    def _affine(self) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fitted ranges per channel: ``lo``, ``hi`` (9,) each, the rotation range on channels 0-2 and the
+        scale/shear range on 3-8; ``transform`` maps [lo, hi] to [-LIMIT, LIMIT] affinely."""
         if not np.isfinite([self.r_min, self.r_max, self.s_min, self.s_max]).all():
             raise ValueError("FeatureScaler is not fitted: call fit(features) or from_arrays(...) first")
         lo = np.array([self.r_min] * 3 + [self.s_min] * 6)
@@ -367,17 +369,17 @@ class FeatureScaler:
 
     def transform(self, feats: np.ndarray) -> np.ndarray:
         """Scaled features (..., 9): the fitted ranges to [-0.95, 0.95] (values outside go beyond it)."""
-        lo, hi = self._affine()
+        lo, hi = self.bounds()
         return -self.LIMIT + 2 * self.LIMIT * (_check_features(feats) - lo) / (hi - lo)
 
     def inverse_transform(self, scaled: np.ndarray) -> np.ndarray:
         """Features (..., 9) back from scaled ones: the exact inverse of :meth:`transform`."""
-        lo, hi = self._affine()
+        lo, hi = self.bounds()
         return lo + (_check_features(scaled) + self.LIMIT) * (hi - lo) / (2 * self.LIMIT)
 
     def to_arrays(self, prefix: str = "scaler_") -> dict[str, np.ndarray]:
         """``{prefix + "rot_range": [r_min, r_max], prefix + "scale_range": [s_min, s_max]}`` float64 arrays."""
-        self._affine()
+        self.bounds()
         return {prefix + "rot_range": np.array([self.r_min, self.r_max]),
                 prefix + "scale_range": np.array([self.s_min, self.s_max])}
 

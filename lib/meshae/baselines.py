@@ -130,7 +130,14 @@ class PCA:
         """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
         if self.space == "positions":
             return self.combine(W)
-        return _solver(self._cache, self.weights)(self.decode_features(W))
+        return self.solver()(self.decode_features(W))
+
+    def solver(self) -> acap.ReconstructionSolver:
+        """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored once per fit."""
+        self._check_fitted()
+        if self.space != "acap":
+            raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
+        return _solver(self._cache, self.weights)
 
     def reconstruct(self, frames) -> np.ndarray:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
@@ -263,7 +270,14 @@ class SPLOCS:
         """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
         if self.space == "positions":
             return self.combine(W)
-        return _solver(self._cache, self.weights)(self.decode_features(W))
+        return self.solver()(self.decode_features(W))
+
+    def solver(self) -> acap.ReconstructionSolver:
+        """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored once per fit."""
+        self._check_fitted()
+        if self.space != "acap":
+            raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
+        return _solver(self._cache, self.weights)
 
     def reconstruct(self, frames) -> np.ndarray:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""

@@ -412,10 +412,10 @@ def _input_files(data) -> list[Path]:
                  and not p.name.startswith(".")]
         if not files:
             raise MeshError(f"{folder}: no mesh files (.obj, .ply, .off) in this folder")
-        return sorted(files, key=io._natural_key)
+        return io.natural_order(files)
     out = []
     for d in data:
-        matches = (sorted((Path(p) for p in glob.glob(str(d))), key=io._natural_key) if glob.has_magic(str(d))
+        matches = (io.natural_order(glob.glob(str(d))) if glob.has_magic(str(d))
                    else [Path(d)])
         if not matches:
             raise MeshError(f"{d}: no files match this pattern")
@@ -458,10 +458,8 @@ def _check_extension(path: Path) -> str:
 def _write_mesh(path: Path, verts, faces) -> None:
     """One mesh file (format by extension), with meshae.io's exact float64 writers, atomically."""
     from . import io
-    fmt = _check_extension(path)
-    encode = {"obj": io._obj_bytes, "off": io._off_bytes, "ply": io._ply_bytes}[fmt]
-    faces = np.asarray(faces, np.int64)
-    _write_bytes(path, encode(np.asarray(verts, np.float64), faces, io._faces_block(fmt, faces)))
+    _check_extension(path)
+    io.save_mesh(path, verts, faces, overwrite=True)       # the command has checked --force already
 
 
 def _write_bytes(path: Path, data: bytes) -> None:

@@ -21,6 +21,7 @@ the vertex farthest, in geodesic distance on the surface, from those already cho
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass
 
 import jax
@@ -29,13 +30,17 @@ import numpy as np
 import optax
 from jax.experimental import sparse as jsparse
 
-from . import acap, baselines, geodesic
+from . import acap, geodesic
 from . import model as mm
 from .errors import MeshError
 
 #: Control points are padded (and masked) to a multiple of this many, so that one compiled L-BFGS iteration
 #: serves every count up to it.
 PAD = 64
+
+# Compiled fitters and training weights, per model or fitted basis: kept here, not on the objects, and dropped
+# when the object is garbage collected or (a basis) fitted again, which replaces its components array.
+_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 _ROWS = np.array([p for p, _ in acap.S_INDEX])
 _COLS = np.array([q for _, q in acap.S_INDEX])
@@ -195,8 +200,8 @@ def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
 def model_features_function(model):
     """``features(z (K,)) -> (V, 9)`` unscaled, in JAX, for a trained :class:`meshae.model.Model`."""
     params = jax.tree_util.tree_map(jnp.asarray, model.params)
-    op = model._op()
-    lo, hi = (jnp.asarray(a, jnp.float32) for a in model.scaler._affine())
+    op = model.neighbour_operator()
+    lo, hi = (jnp.asarray(a, jnp.float32) for a in model.scaler.bounds())
     limit = model.scaler.LIMIT
 
     def features(z):
@@ -212,11 +217,9 @@ def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60) 
     if codes is None:
         raise MeshError("this model holds no training codes (model.train_codes); the control-point fit starts "
                         "from their mean")
-    key = ("control_fitter", prior)
-    if key not in model._cache:
-        solver_fn = _cached_positions(model)
-        model._cache[key] = code_fitter(model_features_function(model), model.n_components, solver_fn, prior=prior)
-    return model._cache[key](control, targets, codes.mean(axis=0), codes.std(axis=0), steps)
+    fitter = _memo(model, ("control_fitter", prior), lambda: code_fitter(
+        model_features_function(model), model.n_components, positions_function(model.solver()), prior=prior))
+    return fitter(control, targets, codes.mean(axis=0), codes.std(axis=0), steps)
 
 
 def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e-3, steps: int = 60) -> ControlFit:
@@ -232,10 +235,10 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
     K = method.n_components
     W_train = None
     if train_frames is not None:      # the training weights, computed once per training set
-        cached = method._cache.get("control_train_weights")
-        if cached is None or cached[0] is not train_frames:
-            method._cache["control_train_weights"] = (train_frames, method.project(train_frames))
-        W_train = method._cache["control_train_weights"][1]
+        cached = _memo(method, "control_train_weights", lambda: (train_frames, method.project(train_frames)))
+        if cached[0] is not train_frames:
+            cached = _remember(method, "control_train_weights", (train_frames, method.project(train_frames)))
+        W_train = cached[1]
     mean = np.zeros(K) if W_train is None else W_train.mean(axis=0)
     std = np.ones(K) if W_train is None else np.maximum(W_train.std(axis=0), 1e-6)
     if method.space == "positions":
@@ -262,17 +265,31 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
     def features(w):
         return (F0 + w @ G).reshape(-1, 9)
 
-    key = ("control_fitter", prior)
-    if key not in method._cache:
-        solver = baselines._solver(method._cache, method.weights)
-        method._cache[key] = code_fitter(features, K, positions_function(solver), prior=prior)
-    return method._cache[key](control, targets, mean, std, steps)
+    fitter = _memo(method, ("control_fitter", prior),
+                   lambda: code_fitter(features, K, positions_function(method.solver()), prior=prior))
+    return fitter(control, targets, mean, std, steps)
 
 
-def _cached_positions(model):
-    if "positions_fn" not in model._cache:
-        model._cache["positions_fn"] = positions_function(model.solver())
-    return model._cache["positions_fn"]
+def _entries(owner) -> dict:
+    """``owner``'s memo, emptied when what it was computed from changed: a model's parameters (replaced, not
+    mutated, by training) or a basis's components (replaced by every ``fit``)."""
+    state = owner.params if isinstance(owner, mm.Model) else owner.components
+    entry = _MEMO.get(owner)
+    if entry is None or entry[0] is not state:
+        entry = _MEMO[owner] = (state, {})
+    return entry[1]
+
+
+def _memo(owner, key, make):
+    entries = _entries(owner)
+    if key not in entries:
+        entries[key] = make()
+    return entries[key]
+
+
+def _remember(owner, key, value):
+    _entries(owner)[key] = value
+    return value
 
 
 __all__ = ["ControlFit", "code_fitter", "farthest_point_samples", "fit_linear", "fit_model", "gradients_jax",

@@ -166,8 +166,12 @@ def _resolve_inputs(path_or_paths, rest):
     raise MeshError(f"load_sequence: rest must be None, an int index or a path, got {type(rest).__name__}")
 
 
+def natural_order(paths) -> list[Path]:
+    """``paths`` sorted as a person numbers frames: runs of digits by value, so ``frame2`` before ``frame10``."""
+    return sorted((Path(p) for p in paths), key=_natural_key)
+
+
 def _natural_key(path: Path):
-    """Sort key that orders runs of digits by value: ``frame2`` before ``frame10``."""
     return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", str(path))]
 
 
@@ -435,6 +439,36 @@ def save_sequence(folder, seq: MeshSequence, fmt: str = "obj", overwrite: bool =
     if stale_parts:
         parts_target.unlink()
     return targets
+
+
+def save_mesh(path, verts, faces, overwrite: bool = False) -> Path:
+    """Write one mesh (V, 3) float64 with faces (F, 3) to ``path``; the format is the extension's.
+
+    The same writers as :func:`save_sequence` (coordinates that read back bit for bit), through a temporary
+    file in the same folder renamed into place, so ``path`` is never left truncated. An existing ``path`` is
+    replaced only if ``overwrite``; a MeshError names the file otherwise, or an extension other than
+    .obj, .ply, .off.
+    """
+    path = Path(path)
+    fmt = path.suffix.lower().lstrip(".")
+    if fmt not in ("obj", "ply", "off"):
+        raise MeshError(f"{path}: the mesh format is chosen by the extension: .obj, .ply or .off")
+    if path.exists() and not overwrite:
+        raise MeshError(f"{path}: exists (pass overwrite=True to replace it)")
+    verts = np.asarray(verts, np.float64)
+    faces = np.asarray(faces, np.int64)
+    if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(f"{path}: a mesh needs vertices (V, 3) and triangles (F, 3), got {verts.shape} and "
+                        f"{faces.shape}")
+    encode = {"obj": _obj_bytes, "off": _off_bytes, "ply": _ply_bytes}[fmt]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = _write_temp(path, encode(verts, faces, _faces_block(fmt, faces)))
+    try:
+        os.replace(temp, path)
+    except BaseException:
+        _remove_quietly(temp)
+        raise
+    return path
 
 
 def _npz_bytes(arrays: dict) -> bytes:

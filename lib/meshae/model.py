@@ -325,7 +325,9 @@ class Model:
                 f"trained steps={len(self.history.get('total', ()))})")
 
     # cached pieces
-    def _op(self):
+    def neighbour_operator(self) -> conv.NeighbourMeanOperator:
+        """The reference mesh's 1-ring mean operator of Eq. 1 (:func:`meshae.conv.neighbour_mean_operator`),
+        built once, on first use."""
         if "op" not in self._cache:
             self._cache["op"] = conv.neighbour_mean_operator(self.faces, self.n_verts)
         return self._cache["op"]
@@ -357,7 +359,7 @@ class Model:
         """Latent codes Z (N, K) of unscaled ACAP features (N, V, 9)."""
         feats = _check_features(feats, self.n_verts, "Model.encode_features")
         X = jnp.asarray(self.scaler.transform(feats), jnp.float32)
-        return np.asarray(self._fn("encode")(self._jax_params(), self._op(), X), np.float64)
+        return np.asarray(self._fn("encode")(self._jax_params(), self.neighbour_operator(), X), np.float64)
 
     def encode(self, frames) -> np.ndarray:
         """Latent codes Z (N, K) of shapes given as vertex positions (N, V, 3) (or one (V, 3) shape)."""
@@ -373,7 +375,7 @@ class Model:
         if not np.isfinite(Z).all():
             bad = tuple(int(i) for i in np.argwhere(~np.isfinite(Z))[0])
             raise ValueError(f"Z has non-finite entries (e.g. at (shape, component) {bad})")
-        X_hat = self._fn("decode")(self._jax_params(), self._op(), jnp.asarray(Z, jnp.float32))
+        X_hat = self._fn("decode")(self._jax_params(), self.neighbour_operator(), jnp.asarray(Z, jnp.float32))
         return self.scaler.inverse_transform(np.asarray(X_hat, np.float64))
 
     def decode(self, Z) -> np.ndarray:
