@@ -134,10 +134,7 @@ class PCA:
 
     def solver(self) -> acap.ReconstructionSolver:
         """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored once per fit."""
-        self._check_fitted()
-        if self.space != "acap":
-            raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
-        return _solver(self._cache, self.weights)
+        return _solver(self)
 
     def reconstruct(self, frames) -> np.ndarray:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
@@ -274,18 +271,19 @@ class SPLOCS:
 
     def solver(self) -> acap.ReconstructionSolver:
         """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored once per fit."""
-        self._check_fitted()
-        if self.space != "acap":
-            raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
-        return _solver(self._cache, self.weights)
+        return _solver(self)
 
     def reconstruct(self, frames) -> np.ndarray:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
         return self.decode(self.project(frames))
 
 
-def _solver(cache: dict, weights: str) -> acap.ReconstructionSolver:
-    """The rest mesh's reconstruction solver, factored on first use and kept in a method's cache."""
+def _solver(method) -> acap.ReconstructionSolver:
+    """A fitted ACAP basis's reconstruction solver on its rest mesh, factored on first use, kept until refitted."""
+    method._check_fitted()
+    if method.space != "acap":
+        raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
+    cache = method._cache
     if "solver" not in cache:
-        cache["solver"] = acap.reconstruction_solver(cache["rest"], cache["faces"], weights)
+        cache["solver"] = acap.reconstruction_solver(cache["rest"], cache["faces"], method.weights)
     return cache["solver"]
