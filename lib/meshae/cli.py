@@ -458,7 +458,6 @@ def _check_extension(path: Path) -> str:
 def _write_mesh(path: Path, verts, faces) -> None:
     """One mesh file (format by extension), with meshae.io's exact float64 writers, atomically."""
     from . import io
-    _check_extension(path)
     io.save_mesh(path, verts, faces, overwrite=True)       # the command has checked --force already
 
 

@@ -235,9 +235,10 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
     K = method.n_components
     W_train = None
     if train_frames is not None:      # the training weights, computed once per training set
-        cached = _memo(method, "control_train_weights", lambda: (train_frames, method.project(train_frames)))
-        if cached[0] is not train_frames:
-            cached = _remember(method, "control_train_weights", (train_frames, method.project(train_frames)))
+        entries = _entries(method)
+        cached = entries.get("control_train_weights")
+        if cached is None or cached[0] is not train_frames:
+            cached = entries["control_train_weights"] = (train_frames, method.project(train_frames))
         W_train = cached[1]
     mean = np.zeros(K) if W_train is None else W_train.mean(axis=0)
     std = np.ones(K) if W_train is None else np.maximum(W_train.std(axis=0), 1e-6)
@@ -257,7 +258,15 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
         x = x + (targets - x[control]).mean(axis=0)
         error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
         return ControlFit(w, x, np.array([]), error, time.perf_counter() - started)
-    # the unscaled features are affine in the weights: F(w) = F(0) + w G, with G's rows read off the basis itself
+    fitter = _memo(method, ("control_fitter", prior), lambda: code_fitter(
+        _affine_features(method), K, positions_function(method.solver()), prior=prior))
+    return fitter(control, targets, mean, std, steps)
+
+
+def _affine_features(method):
+    """``features(w) -> (V, 9)`` of a basis on ACAP features: affine in the weights, F(w) = F(0) + w G, with G's
+    rows read off the basis itself."""
+    K = method.n_components
     F0 = method.decode_features(np.zeros((1, K)))[0].reshape(-1)
     G = method.decode_features(np.eye(K)).reshape(K, -1) - F0
     F0, G = jnp.asarray(F0, jnp.float32), jnp.asarray(G, jnp.float32)
@@ -265,9 +274,7 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
     def features(w):
         return (F0 + w @ G).reshape(-1, 9)
 
-    fitter = _memo(method, ("control_fitter", prior),
-                   lambda: code_fitter(features, K, positions_function(method.solver()), prior=prior))
-    return fitter(control, targets, mean, std, steps)
+    return features
 
 
 def _entries(owner) -> dict:
@@ -285,11 +292,6 @@ def _memo(owner, key, make):
     if key not in entries:
         entries[key] = make()
     return entries[key]
-
-
-def _remember(owner, key, value):
-    _entries(owner)[key] = value
-    return value
 
 
 __all__ = ["ControlFit", "code_fitter", "farthest_point_samples", "fit_linear", "fit_model", "gradients_jax",
