@@ -252,9 +252,9 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     def interrupted(src, dst):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli.os, "replace", interrupted)
+    monkeypatch.setattr(io.os, "replace", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        cli._write_bytes(target, b"new contents")
+        cli._write_atomic(target, b"new contents")
     assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["model.npz"]
 
 

@@ -380,6 +380,21 @@ def test_save_mesh_refuses_an_unknown_extension_and_bad_arrays(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_write_atomic_leaves_the_old_file_or_the_new_one_and_no_temporary(tmp_path, monkeypatch):
+    target = tmp_path / "a" / "b" / "report.json"
+    assert mio.write_atomic(target, b"first") == target and target.read_bytes() == b"first"   # parents made
+    mio.write_atomic(target, b"second")
+    assert target.read_bytes() == b"second"
+
+    def interrupted(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mio.os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        mio.write_atomic(target, b"third")
+    assert target.read_bytes() == b"second" and [p.name for p in target.parent.iterdir()] == ["report.json"]
+
+
 def test_natural_order_numbers_runs_of_digits_by_value():
     names = ["frame10.obj", "frame2.obj", "Frame1.obj", "frame2b.obj"]
     assert [p.name for p in mio.natural_order(names)] == ["Frame1.obj", "frame2.obj", "frame2b.obj", "frame10.obj"]

@@ -346,10 +346,8 @@ def student_notebook(nb: dict, where: str = "notebook") -> dict:
 
 
 def write_notebook(nb: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    from .io import write_atomic
+    write_atomic(path, (json.dumps(nb, indent=1, ensure_ascii=False) + "\n").encode("utf-8"))
 
 
 def generate_assignments(sources, out_dir) -> list[dict]:

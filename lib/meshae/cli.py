@@ -28,7 +28,6 @@ import glob
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -100,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_positive_int, default=2000, help="optimiser steps (default 2000, the authors' "
                    "for Adam)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
-                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing 4-8 of Adam's)")
+                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's; a "
+                   "whole fit took 2 to 13 times as long on the course's meshes)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
     split = p.add_mutually_exclusive_group()
@@ -227,7 +227,7 @@ def cmd_fit(args) -> None:
                     "total": time.perf_counter() - started},
         "components": [_component_summary(c) for c in comps],
     }
-    _write_bytes(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
+    _write_atomic(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
     test_text = f", held out {error['test']:.3f}" if "test" in error else ""
     _say(args, f"fit: E_rms training {error['train']:.3f}{test_text}; wrote {out / MODEL_FILE}, {out / REPORT_FILE}"
                f" and {len(comps)} components in {out / COMPONENTS_DIR} ({time.perf_counter() - started:.1f} s)")
@@ -274,7 +274,7 @@ def cmd_synthesize(args) -> None:
     if args.png:
         from . import viz
         title = ", ".join(f"{i}={w:g}" for i, w in shape.weights.items())
-        _write_bytes(args.png, viz.render_mesh(shape.positions, model.faces, title=f"synthesised: {title}").png)
+        _write_atomic(args.png, viz.render_mesh(shape.positions, model.faces, title=f"synthesised: {title}").png)
     _say(args, f"synthesize: wrote {', '.join(map(str, targets))}")
 
 
@@ -332,13 +332,13 @@ def _write_components(model, codes, folder: Path, quiet: bool):
         _write_mesh(folder / f"{stem}.obj", c.positions, model.faces)
         figure = viz.render_mesh(c.positions, model.faces, c.strength, clim=(0.0, top), scalar_bar_title="strength",
                                  title=f"rank {c.rank}: latent {c.index} ({c.extreme}), distance {c.distance:.3g}")
-        _write_bytes(folder / f"{stem}.png", figure.png)
+        _write_atomic(folder / f"{stem}.png", figure.png)
     shown = comps[:GALLERY_SIZE]
     grid = viz.render_grid([c.positions for c in shown], model.faces, [c.strength for c in shown],
                            titles=[f"#{c.rank}: latent {c.index}" for c in shown], clim=(0.0, top),
                            scalar_bar_title="strength", ncols=min(4, len(shown)))
-    _write_bytes(folder / "gallery.png", grid.png)
-    _write_bytes(folder / "components.json",
+    _write_atomic(folder / "gallery.png", grid.png)
+    _write_atomic(folder / "components.json",
                  (json.dumps([_component_summary(c) for c in comps], indent=1) + "\n").encode())
     for stale in folder.glob("rank*_dim*.*"):   # left by an earlier run with other K (replaced with --force)
         if stale.name not in written and stale.suffix in (".obj", ".png"):
@@ -355,7 +355,7 @@ def _save_model(model, codes, out: Path) -> None:
     model.save(out / MODEL_FILE, overwrite=True)   # Model.save writes a temporary file and renames it
     if getattr(model, "train_codes", None) is None:
         buffer = _npy_bytes(np.asarray(codes, np.float64))
-        _write_bytes(out / CODES_FILE, buffer)
+        _write_atomic(out / CODES_FILE, buffer)
 
 
 def _npy_bytes(array) -> bytes:
@@ -455,25 +455,16 @@ def _check_extension(path: Path) -> str:
     return fmt
 
 
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Every file the commands write goes through meshae.io's temporary-name-then-rename writer."""
+    from . import io
+    io.write_atomic(path, data)
+
+
 def _write_mesh(path: Path, verts, faces) -> None:
     """One mesh file (format by extension), with meshae.io's exact float64 writers, atomically."""
     from . import io
     io.save_mesh(path, verts, faces, overwrite=True)       # the command has checked --force already
-
-
-def _write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, then rename: never a truncated ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(temp, path)
-    except BaseException:
-        if os.path.exists(temp):
-            os.unlink(temp)
-        raise
 
 
 def _progress(items, desc: str, quiet: bool):

@@ -461,8 +461,20 @@ def save_mesh(path, verts, faces, overwrite: bool = False) -> Path:
         raise MeshError(f"{path}: a mesh needs vertices (V, 3) and triangles (F, 3), got {verts.shape} and "
                         f"{faces.shape}")
     encode = {"obj": _obj_bytes, "off": _off_bytes, "ply": _ply_bytes}[fmt]
+    return write_atomic(path, encode(verts, faces, _faces_block(fmt, faces)))
+
+
+def write_atomic(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder, renamed into place.
+
+    The one way meshae writes a file (meshes, models, checkpoints, the command line's reports and renders):
+    an interruption at any point leaves either the old ``path`` or the new one, never a truncated file, and
+    no temporary file behind. Creates missing parent folders; replaces an existing ``path`` (callers check
+    ``overwrite`` first). Returns ``path`` as a Path.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temp = _write_temp(path, encode(verts, faces, _faces_block(fmt, faces)))
+    temp = _write_temp(path, data)
     try:
         os.replace(temp, path)
     except BaseException:

@@ -55,10 +55,10 @@ from __future__ import annotations
 import glob
 import hashlib
 import json
-import os
 import time
 import zipfile
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 
 import jax
@@ -66,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import acap, conv, geodesic, sparsity
+from . import acap, conv, geodesic, io, sparsity
 from .errors import MeshError
 from .sequence import MeshSequence
 
@@ -448,11 +448,10 @@ def _unflatten_params(arrays, layers: int) -> dict:
 
 
 def _write_npz(path: Path, arrays: dict) -> None:
-    """np.savez to a temporary name, then rename: a crash mid-write never leaves a half file under ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    """The arrays as one uncompressed ``.npz``, written atomically (a crash mid-write never leaves half a file)."""
+    buffer = BytesIO()
+    np.savez(buffer, **arrays)
+    io.write_atomic(path, buffer.getvalue())
 
 
 def _read_npz(path) -> dict:

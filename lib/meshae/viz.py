@@ -65,10 +65,9 @@ class Figure:
         return buffer.getvalue()
 
     def save(self, path) -> Path:
-        """Write the PNG to ``path`` and return it as a Path."""
-        path = Path(path)
-        path.write_bytes(self.png)
-        return path
+        """Write the PNG to ``path`` (atomically, replacing an existing file) and return it as a Path."""
+        from .io import write_atomic
+        return write_atomic(path, self.png)
 
     def _repr_png_(self):
         return None if self.interactive else self.png
