@@ -42,6 +42,13 @@ step / floor 8.6x; the six products with C alone 14.0 ms (59 GFLOP/s), 2.64x the
 step within 3x would leave under 2 ms for the two convolutions, tanh, Omega and Adam: not reachable with these
 products. Tried and not adopted: the 9 x 9 channel products unrolled into fused multiply-adds with a custom
 VJP (faster alone, 2x on (50 x 2200, 9)): the whole step went from 45 to 87 ms.
+
+XLA's CPU options, measured 2026-12-15 with ``XLA_FLAGS`` set for the whole run (``--skip-fits --repeats 15``;
+step, step / floor, the six products alone / floor): default 38.9 ms, 9.1x, 2.53x; YNNPACK fusions off
+(``--xla_cpu_experimental_ynn_fusion_type=``) 42.4 ms, 10.4x, 2.02x (the products faster, the rest slower);
+``--xla_cpu_use_xnnpack=true`` 46.6 ms, 10.6x, 2.87x; ``--xla_cpu_enable_fast_math=true`` 39.5 ms, 9.5x;
+``--xla_cpu_use_onednn=true`` 39.2 ms, 9.1x; ``--xla_cpu_multi_thread_eigen=false`` 35.1 ms, 8.3x, 2.25x. None
+changes the picture, so the library sets no flag.
 """
 
 from __future__ import annotations
