@@ -642,42 +642,17 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     seq = _as_sequence(data)
     n_components, layers, steps = _check_int(n_components, "n_components"), _check_int(layers, "layers"), \
         _check_int(steps, "steps", minimum=0)
-    if seq.n_frames < 2:
-        raise ValueError(f"fit needs at least 2 training shapes, got {seq.n_frames}")
-    if batch_size is not None:
-        batch_size = _check_int(batch_size, "batch_size")
-        if batch_size > seq.n_frames:
-            raise ValueError(f"batch_size {batch_size} exceeds the {seq.n_frames} training shapes")
-    if not (learning_rate > 0 and np.isfinite(learning_rate)):
-        raise ValueError(f"learning_rate must be a positive number, got {learning_rate}")
-    if optimizer not in OPTIMIZERS:
-        raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
-    if optimizer == "lbfgs" and batch_size is not None:
-        raise ValueError("optimizer='lbfgs' needs the full batch (its line search compares losses of one "
-                         f"objective); got batch_size={batch_size}")
-    if not (init_std > 0 and np.isfinite(init_std)):
-        raise ValueError(f"init_std must be a positive number, got {init_std}")
+    batch_size = _check_training_settings(seq.n_frames, batch_size, learning_rate, optimizer, init_std)
     if checkpoint_dir is not None:
         checkpoint_every = _check_int(checkpoint_every, "checkpoint_every")
 
     timings = {}
     tick = time.perf_counter()
-    if features is None:
-        feats = acap.features(seq.rest, seq.frames, seq.faces, weights=weights)
-    else:
-        feats = features
-    feats = _check_features(feats, seq.n_verts, "fit: training features")
-    if len(feats) != seq.n_frames:
-        raise ValueError(f"fit: {len(feats)} feature frames for {seq.n_frames} shapes")
+    feats = _training_features(seq, features, weights)
     scaler = acap.FeatureScaler().fit(feats)
     X = np.asarray(scaler.transform(feats), np.float32)
     timings["features"], tick = time.perf_counter() - tick, time.perf_counter()
-
-    if distances is None:
-        distances = geodesic.distances(seq.rest, seq.faces)
-    if np.shape(distances) != (seq.n_verts, seq.n_verts):
-        raise MeshError(f"fit: distances must be ({seq.n_verts}, {seq.n_verts}), got {np.shape(distances)}")
-    lam = jnp.asarray(sparsity.support_weights(jnp.asarray(distances, jnp.float32), d_min, d_max), jnp.float32)
+    lam = _support_weights(seq, distances, d_min, d_max)
     op = conv.neighbour_mean_operator(seq.faces, seq.n_verts)
     timings["geodesics"], tick = time.perf_counter() - tick, time.perf_counter()
 
@@ -699,17 +674,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     history = {k: np.full(steps, np.nan) for k in LOSS_TERMS}
     start = 0
     if resume is not None:
-        path = Path(resume)
-        if path.is_dir():
-            path = latest_checkpoint(path)
-            if path is None:
-                raise MeshError(f"{resume}: no checkpoint ({_CHECKPOINT_GLOB}) to resume from")
-        saved, opt_state, start = _load_checkpoint(path, opt, params, fingerprint, settings)
-        if start > steps:
-            raise ValueError(f"{path}: the checkpoint is at step {start}, beyond steps={steps}")
-        params = jax.tree_util.tree_map(jnp.asarray, saved.params)
-        for k in LOSS_TERMS:
-            history[k][:start] = saved.history[k][:start]
+        params, opt_state, start = _resume(resume, opt, params, fingerprint, settings, history)
     elif checkpoint_dir is not None and latest_checkpoint(checkpoint_dir) is not None:
         raise FileExistsError(f"{checkpoint_dir} already holds checkpoints (e.g. {latest_checkpoint(checkpoint_dir)}"
                               "); pass resume= to continue that run, or choose an empty folder")
@@ -731,12 +696,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
             values = jax.device_get(terms)
             for k in LOSS_TERMS:
                 history[k][s] = float(values[k])
-            if not np.isfinite(values["total"]):
-                raise DivergenceError(
-                    f"training diverged at step {s + 1} of {steps}: the loss became {values['total']} ("
-                    + ", ".join(f"{k} {values[k]:.4g}" for k in LOSS_TERMS[1:])
-                    + (f"); learning_rate={learning_rate} may be too large" if optimizer == "adam" else ")"),
-                    step=s + 1)
+            _check_finite_loss(values, s + 1, settings)
             bar.update(1)
             if s % 10 == 9 or s == steps - 1:
                 bar.set_postfix({k: f"{values[k]:.4g}" for k in LOSS_TERMS}, refresh=False)
@@ -757,6 +717,59 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     return model
 
 
+def _check_training_settings(n_frames: int, batch_size, learning_rate, optimizer: str, init_std) -> int | None:
+    """fit's checks of the optimiser settings against the number of training shapes; the checked batch size."""
+    if n_frames < 2:
+        raise ValueError(f"fit needs at least 2 training shapes, got {n_frames}")
+    if batch_size is not None:
+        batch_size = _check_int(batch_size, "batch_size")
+        if batch_size > n_frames:
+            raise ValueError(f"batch_size {batch_size} exceeds the {n_frames} training shapes")
+    if not (learning_rate > 0 and np.isfinite(learning_rate)):
+        raise ValueError(f"learning_rate must be a positive number, got {learning_rate}")
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
+    if optimizer == "lbfgs" and batch_size is not None:
+        raise ValueError("optimizer='lbfgs' needs the full batch (its line search compares losses of one "
+                         f"objective); got batch_size={batch_size}")
+    if not (init_std > 0 and np.isfinite(init_std)):
+        raise ValueError(f"init_std must be a positive number, got {init_std}")
+    return batch_size
+
+
+def _training_features(seq: MeshSequence, features, weights: str) -> np.ndarray:
+    """The unscaled ACAP features (N, V, 9) of the training shapes: computed, or the caller's, checked."""
+    feats = acap.features(seq.rest, seq.frames, seq.faces, weights=weights) if features is None else features
+    feats = _check_features(feats, seq.n_verts, "fit: training features")
+    if len(feats) != seq.n_frames:
+        raise ValueError(f"fit: {len(feats)} feature frames for {seq.n_frames} shapes")
+    return feats
+
+
+def _support_weights(seq: MeshSequence, distances, d_min: float, d_max: float):
+    """Lambda (V, V) float32 (Eq. 5) from the given or freshly computed normalised geodesic distances."""
+    if distances is None:
+        distances = geodesic.distances(seq.rest, seq.faces)
+    if np.shape(distances) != (seq.n_verts, seq.n_verts):
+        raise MeshError(f"fit: distances must be ({seq.n_verts}, {seq.n_verts}), got {np.shape(distances)}")
+    return jnp.asarray(sparsity.support_weights(jnp.asarray(distances, jnp.float32), d_min, d_max), jnp.float32)
+
+
+def _resume(resume, opt, params, fingerprint: str, settings: dict, history: dict):
+    """Parameters, optimiser state and step of a checkpoint (a file, or a folder's latest); fills ``history``."""
+    path = Path(resume)
+    if path.is_dir():
+        path = latest_checkpoint(path)
+        if path is None:
+            raise MeshError(f"{resume}: no checkpoint ({_CHECKPOINT_GLOB}) to resume from")
+    saved, opt_state, start = _load_checkpoint(path, opt, params, fingerprint, settings)
+    if start > settings["steps"]:
+        raise ValueError(f"{path}: the checkpoint is at step {start}, beyond steps={settings['steps']}")
+    for k in LOSS_TERMS:
+        history[k][:start] = saved.history[k][:start]
+    return jax.tree_util.tree_map(jnp.asarray, saved.params), opt_state, start
+
+
 def _trimmed(model: Model, done: int) -> Model:
     hist = {k: v[:done] for k, v in model.history.items()}
     return Model(model.rest, model.faces, model.scaler, model.params, model.settings, hist, model.train_seconds,
@@ -767,6 +780,16 @@ def _codes(model: Model, feats: np.ndarray) -> np.ndarray:
     """The training shapes' latent codes under the model's current parameters (a fresh cache: params changed)."""
     model._cache.pop("params", None)
     return model.encode_features(feats)
+
+
+def _check_finite_loss(values: dict, step: int, settings: dict) -> None:
+    """Stop training with a DivergenceError naming the step (1-based) and the terms, never a NaN model."""
+    if np.isfinite(values["total"]):
+        return
+    hint = f"; learning_rate={settings['learning_rate']} may be too large" if settings["optimizer"] == "adam" else ""
+    terms = ", ".join(f"{k} {values[k]:.4g}" for k in LOSS_TERMS[1:])
+    raise DivergenceError(f"training diverged at step {step} of {settings['steps']}: the loss became "
+                          f"{values['total']} ({terms}){hint}", step=step)
 
 
 def _finite_params(params, step: int, steps: int) -> dict:
