@@ -13,7 +13,10 @@ Run: ``.venv/bin/python benchmarks/train.py [--n-verts 2200] [--n-frames 70] [--
 3. This machine's float32 matrix-product rate (2048^3, the same run) and the floor = flops / rate; the
    ratio step time / floor (goal: within 3x). Then the six products with C that no formulation avoids, each
    timed alone at the step's shapes: their sum against the floor says how much of the goal XLA's products on
-   these skinny shapes leave for everything else.
+   these skinny shapes leave for everything else. And the memory side of the same roofline: the bytes the
+   compiled step reads and writes (XLA's cost analysis, ``"bytes accessed"``, operands and results of every
+   fused kernel), divided by this machine's rate for a fused elementwise pass at the step's array size
+   (B x 9V float32): the time the step's memory traffic alone takes.
 4. Whole ``meshae.fit`` calls (features, geodesics, operator, training; progress bar off) at that size with
    ``--fit-steps`` steps and at ``--big-verts`` vertices with ``--big-steps`` steps, each in a fresh
    subprocess so that its peak resident memory (``ru_maxrss``) is its own; the time split by phase
@@ -49,6 +52,11 @@ step, step / floor, the six products alone / floor): default 38.9 ms, 9.1x, 2.53
 ``--xla_cpu_use_xnnpack=true`` 46.6 ms, 10.6x, 2.87x; ``--xla_cpu_enable_fast_math=true`` 39.5 ms, 9.5x;
 ``--xla_cpu_use_onednn=true`` 39.2 ms, 9.1x; ``--xla_cpu_multi_thread_eigen=false`` 35.1 ms, 8.3x, 2.25x. None
 changes the picture, so the library sets no flag.
+
+The memory side, measured 2026-12-15 (three runs): the compiled step (gradient and Adam update) moves 340.6 MB;
+at 15.7-20.4 GB/s that is a memory floor of 16.7-21.7 ms, 3.9-5.1x the flop floor, and the step (39-42 ms) is
+1.9-2.5x it. The step is bound by memory traffic, not arithmetic: "within 3x of the flop floor" would need XLA
+to move under about 200 MB per step, fewer passes over the (70, 19800) activations than its fusion makes.
 """
 
 from __future__ import annotations
@@ -99,10 +107,19 @@ def fc_products_s(n_frames: int, n_verts: int, n_components: int, repeats: int) 
     return sum(median_s(jax.jit(fn), *args, repeats=repeats) for fn, *args in products)
 
 
-def _flops(compiled) -> float:
+def stream_bytes_per_s(n_floats: int, repeats: int) -> float:
+    """This machine's memory rate for a fused elementwise pass y = 1.5 a + b over float32 arrays of
+    ``n_floats`` (two reads and one write per element), the pass a memory-bound step is made of."""
+    a = jnp.ones(n_floats, jnp.float32)
+    b = jnp.ones(n_floats, jnp.float32)
+    seconds = median_s(jax.jit(lambda a, b: 1.5 * a + b), a, b, repeats=repeats)
+    return 3 * 4 * n_floats / seconds
+
+
+def _cost(compiled, key: str) -> float:
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-    return float(cost.get("flops", np.nan))
+    return float(cost.get(key, np.nan))
 
 
 def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int) -> dict:
@@ -122,11 +139,13 @@ def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int)
     step = mm.make_step(optimizer, {"lambda1": 0.5, "lambda2": 0.5, "theta": 5.0})
     args = (params, opt_state, op, lam, X, XX)
     grads = step.grad(params, op, lam, X, XX, step.hyper)[1]
-    flops = sum(_flops(fn.lower(*a).compile()) for fn, a in
-                [(step.grad, (params, op, lam, X, XX, step.hyper)), (step.update, (grads, opt_state, params))])
+    compiled = [fn.lower(*a).compile() for fn, a in
+                [(step.grad, (params, op, lam, X, XX, step.hyper)), (step.update, (grads, opt_state, params))]]
+    flops = sum(_cost(c, "flops") for c in compiled)
+    moved = sum(_cost(c, "bytes accessed") for c in compiled)
     seconds = median_s(step, *args, repeats=repeats)
     B, V, K = n_frames, seq.n_verts, n_components
-    return {"V": V, "B": B, "K": K, "step_s": seconds, "xla_flops": flops,
+    return {"V": V, "B": B, "K": K, "step_s": seconds, "xla_flops": flops, "xla_bytes": moved,
             "analytic_fc_flops": 12.0 * B * K * MU * V}
 
 
@@ -180,6 +199,13 @@ def main():
     print(f"  the six products with C, each alone  {1e3 * fc_s:9.2f} ms "
           f"({s['analytic_fc_flops'] / fc_s / 1e9:.0f} GFLOP/s; {fc_s / floor:.2f} x the floor)")
     print(f"  step / those products                {s['step_s'] / fc_s:9.2f} x")
+    bandwidth = stream_bytes_per_s(s["B"] * MU * s["V"], args.repeats)
+    memory_floor = s["xla_bytes"] / bandwidth
+    print(f"  bytes accessed, XLA cost analysis    {s['xla_bytes'] / 1e6:9.1f} MB")
+    print(f"  memory rate (1.5 a + b, (B, 9V))     {bandwidth / 1e9:9.1f} GB/s")
+    print(f"  memory floor = bytes / rate          {1e3 * memory_floor:9.2f} ms "
+          f"({memory_floor / floor:.2f} x the flop floor)")
+    print(f"  step / memory floor                  {s['step_s'] / memory_floor:9.2f} x")
     print(f"  => {args.fit_steps} steps: {args.fit_steps * s['step_s']:.1f} s of training")
     if args.skip_fits:
         return

@@ -339,7 +339,7 @@ def _write_components(model, codes, folder: Path, quiet: bool):
                            scalar_bar_title="strength", ncols=min(4, len(shown)))
     _write_atomic(folder / "gallery.png", grid.png)
     _write_atomic(folder / "components.json",
-                 (json.dumps([_component_summary(c) for c in comps], indent=1) + "\n").encode())
+                  (json.dumps([_component_summary(c) for c in comps], indent=1) + "\n").encode())
     for stale in folder.glob("rank*_dim*.*"):   # left by an earlier run with other K (replaced with --force)
         if stale.name not in written and stale.suffix in (".obj", ".png"):
             stale.unlink()
