@@ -55,8 +55,10 @@ changes the picture, so the library sets no flag.
 
 The memory side, measured 2026-12-15 (three runs): the compiled step (gradient and Adam update) moves 340.6 MB;
 at 15.7-20.4 GB/s that is a memory floor of 16.7-21.7 ms, 3.9-5.1x the flop floor, and the step (39-42 ms) is
-1.9-2.5x it. The step is bound by memory traffic, not arithmetic: "within 3x of the flop floor" would need XLA
-to move under about 200 MB per step, fewer passes over the (70, 19800) activations than its fusion makes.
+1.9-2.5x it (19.4 MB of the count is the whole (V, V) Lambda, which XLA charges to the gather of its K rows
+that the centres need; without it the floor is 6 % lower). The step is bound by memory traffic, not
+arithmetic: "within 3x of the flop floor" would need XLA to move under about 200-250 MB per step, fewer passes
+over the (70, 19800) activations than its fusion makes.
 """
 
 from __future__ import annotations
