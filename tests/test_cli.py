@@ -109,6 +109,15 @@ def test_fit_optimizer_option_reaches_the_library_and_the_report(tmp_path, data_
     assert json.loads((out / "report.json").read_text())["settings"]["optimizer"] == "lbfgs"
 
 
+def test_fit_init_option_reaches_the_library_and_the_report(tmp_path, data_dir):
+    assert cli.INITS == mm.INITS
+    out = tmp_path / "run"
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
+                     "--init", "pca"]) == 0
+    assert mm.Model.load(out / "model.npz").settings["init"] == "pca"
+    assert json.loads((out / "report.json").read_text())["settings"]["init"] == "pca"
+
+
 def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
     out = str(tmp_path / "o")
     run_user_error(capsys, ["fit", str(tmp_path / "nowhere"), "-K", "2", "--out", out], "no such file")
@@ -116,6 +125,8 @@ def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
     run_user_error(capsys, ["fit", str(data_dir), "-K", "x", "--out", out], "not an integer")
     run_user_error(capsys, ["fit", str(data_dir), "--out", out], "required")
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--optimizer", "sgd"], "invalid choice")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--init", "pca", "--layers", "2"],
+                   "--layers 2")
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-every", "1"],
                    "at least 2")
     other = data_gen.bumps(n_verts=200, n_frames=1)

@@ -12,7 +12,7 @@ import pytest
 
 import data_gen
 import meshae
-from meshae import MeshError, acap, baselines, conv, geodesic, metrics
+from meshae import MeshError, acap, baselines, conv, geodesic, metrics, sparsity
 from meshae import model as mm
 
 
@@ -113,6 +113,30 @@ def test_training_order_gives_the_same_loss_and_gradient(bar, layers):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()))
 
 
+def test_pca_init_is_the_linear_solution(bar):
+    """init="pca" starts where the network outputs tanh(P_K X), P_K the projector onto the K leading uncentred
+    principal directions of the scaled training features (independent numpy SVD, dense network reference)."""
+    X = scaled_features(bar)
+    n, K, a = len(X), 3, mm.PCA_INIT_SLOPE
+    params = mm.init_params_pca(jax.random.PRNGKey(0), X, K)
+    _, X_hat = reference_network(params, dense_mean(bar.faces, bar.n_verts), X)
+    F = np.tanh(a * np.asarray(X, np.float64)).reshape(n, -1)
+    vt = np.linalg.svd(F, full_matrices=False)[2][:K]
+    # exactly (float32 rounding only): the decoder's pre-activation is P_K F / a
+    np.testing.assert_allclose(X_hat.reshape(n, -1), np.tanh(F @ vt.T @ vt / a), atol=2e-6)
+    # and F / a = X to tanh's cubic term, (0.95 a)^2 / 3 relative: the network is PCA of X, squashed once
+    A = np.asarray(X, np.float64).reshape(n, -1)
+    vx = np.linalg.svd(A, full_matrices=False)[2][:K]
+    pca = np.tanh(A @ vx.T @ vx)
+    bound = 0.95 * (0.95 * a) ** 2 / 3
+    assert np.abs(X_hat.reshape(n, -1) - pca).max() < bound
+    assert np.abs(X_hat.reshape(n, -1) - np.tanh(A)).max() > 10 * bound     # K = 3 < N: the projection bites
+    # more components than shapes: the first N rows are the basis (over a), the rest drawn like init_params
+    many = np.asarray(mm.init_params_pca(jax.random.PRNGKey(0), X, n + 4, std=0.02)["C"], np.float64)
+    np.testing.assert_allclose(many[:n] @ many[:n].T, np.eye(n) / a ** 2, atol=1e-3)
+    assert 0.01 < many[n:].std() < 0.03
+
+
 def test_last_encoder_layer_is_linear_only_with_two_layers(bar):
     """A wrong activation rule changes the codes: tanh bounds |f| by 1, a linear last layer does not."""
     X = 3.0 * scaled_features(bar)
@@ -176,9 +200,11 @@ def test_same_seed_same_model_other_seed_other_model(bar, trained):
     assert not np.array_equal(other.params["C"], trained.params["C"])
 
 
-@pytest.mark.parametrize("batch_size, optimizer", [(None, "adam"), (5, "adam"), (None, "lbfgs")])
-def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_size, optimizer):
-    kw = dict(n_components=3, progress=False, checkpoint_every=4, batch_size=batch_size, optimizer=optimizer)
+@pytest.mark.parametrize("batch_size, optimizer, init", [(None, "adam", "normal"), (5, "adam", "normal"),
+                                                         (None, "lbfgs", "normal"), (None, "adam", "pca")])
+def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_size, optimizer, init):
+    kw = dict(n_components=3, progress=False, checkpoint_every=4, batch_size=batch_size, optimizer=optimizer,
+              init=init)
     full = mm.fit(bar, steps=10, checkpoint_dir=tmp_path / "a", **kw)
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == \
         ["step_000004.npz", "step_000008.npz", "step_000010.npz"]
@@ -217,7 +243,14 @@ def test_lbfgs_refuses_mini_batches_and_unknown_optimizers_are_named(bar):
         mm.fit(bar, n_components=3, steps=2, progress=False, optimizer="sgd")
 
 
-def test_an_adam_checkpoint_from_before_the_optimizer_setting_still_resumes(bar, tmp_path):
+def test_unknown_init_and_pca_init_with_several_layers_are_refused(bar):
+    with pytest.raises(ValueError, match="init must be one of"):
+        mm.fit(bar, n_components=3, steps=2, progress=False, init="xavier")
+    with pytest.raises(ValueError, match="layers=2"):
+        mm.fit(bar, n_components=3, steps=2, progress=False, init="pca", layers=2)
+
+
+def test_a_checkpoint_from_before_the_optimizer_and_init_settings_still_resumes(bar, tmp_path):
     kw = dict(n_components=3, progress=False, checkpoint_every=2)
     full = mm.fit(bar, steps=4, **kw)
     mm.fit(bar, steps=2, checkpoint_dir=tmp_path, **kw)
@@ -225,7 +258,7 @@ def test_an_adam_checkpoint_from_before_the_optimizer_setting_still_resumes(bar,
     with np.load(path) as f:
         arrays = {k: f[k] for k in f.files}
     settings = json.loads(str(arrays["settings"]))
-    del settings["optimizer"]
+    del settings["optimizer"], settings["init"]
     arrays["settings"] = np.array(json.dumps(settings))
     np.savez(path, **arrays)
     resumed = mm.fit(bar, steps=4, resume=path, checkpoint_dir=tmp_path, **kw)
@@ -345,6 +378,21 @@ def test_autoencoder_generalises_to_unseen_frames(held_out):
     ae = metrics.e_rms(truth, model.reconstruct(truth))
     mean = metrics.e_rms(truth, np.broadcast_to(seq.frames[train].mean(axis=0), truth.shape))
     assert ae < 0.75 * mean, (ae, mean)
+
+
+def test_pca_start_generalises_better_and_stays_local(held_out):
+    """init="pca" (Adam, Eq. 8, 600 steps as the fixture): held-out E_rms 8.9 against 25.1 from the authors' start;
+    each component keeps at least 83 % of its squared norm within d_max of its centre (the authors' start: 32 %)."""
+    seq, train, test, model = held_out
+    warm = mm.fit(seq.subset(train), n_components=3, steps=600, progress=False, init="pca")
+    assert warm.settings["init"] == "pca" and warm.history["total"][-1] < model.history["total"][-1]
+    truth = seq.frames[test]
+    cold, hot = (metrics.e_rms(truth, m.reconstruct(truth)) for m in (model, warm))
+    assert hot < 0.5 * cold, (hot, cold)
+    lam = np.asarray(sparsity.support_weights(geodesic.distances(seq.rest, seq.faces)))
+    norms = np.sum(warm.components ** 2, axis=-1)                          # (K, V) ||C_k^i||^2
+    inside = lam[np.argmax(norms, axis=1)] < 1                             # within d_max of the centre c_k
+    assert np.min(np.sum(norms * inside, axis=1) / np.sum(norms, axis=1)) > 0.8
 
 
 @pytest.mark.xfail(strict=True, reason="measured: with the authors' settings the autoencoder does NOT beat PCA at "

@@ -41,6 +41,8 @@ USER_ERROR, FAILED = 2, 1
 MODEL_FILE, REPORT_FILE, CODES_FILE, COMPONENTS_DIR = "model.npz", "report.json", "codes.npy", "components"
 #: ``meshae.model.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (a test keeps them equal).
 OPTIMIZERS = ("adam", "lbfgs")
+#: ``meshae.model.INITS``, likewise.
+INITS = ("normal", "pca")
 #: Components drawn in the gallery picture (all are written as meshes and single PNGs).
 GALLERY_SIZE = 12
 
@@ -101,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
                    "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's; a "
                    "whole fit took 2 to 13 times as long on the course's meshes)")
+    p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
+                   "weights) or pca (start where the network reconstructs the training shapes as PCA of their "
+                   "features does; one layer only: after 2000 Adam steps the held-out error was from 1.2 %% higher "
+                   "to 5 times lower on the course's meshes)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
     split = p.add_mutually_exclusive_group()
@@ -188,6 +194,8 @@ def cmd_fit(args) -> None:
     from . import io, metrics
     from . import model as mm
 
+    if args.init == "pca" and args.layers != 1:
+        raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
     out = _check_fresh(args.out, args.force)
     started = time.perf_counter()
     seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
@@ -205,9 +213,9 @@ def cmd_fit(args) -> None:
         raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
     loaded = time.perf_counter()
     _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
-               f"K={args.components}, {args.steps} {args.optimizer} steps")
+               f"K={args.components}, {args.steps} {args.optimizer} steps from the {args.init} start")
     model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                   optimizer=args.optimizer, progress=not args.quiet)
+                   optimizer=args.optimizer, init=args.init, progress=not args.quiet)
     trained = time.perf_counter()
     codes = model.encode(seq.frames[train])
     error = {"train": metrics.e_rms(seq.frames[train], model.decode(codes))}

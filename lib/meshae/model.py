@@ -48,6 +48,12 @@ Departures from the authors' released code (none changes the model or the loss):
   41.2 (bar, 2400), 12.7 against 18.9 (body, 3000). An iteration costs several Adam steps (2000 took 10-12 s
   against 3 s on the small bar, about 8x Adam's time on the large body), and after 500 iterations the large
   body was still above Adam's 2000 steps (28.4 against 18.9).
+- ``init="pca"`` (opt-in; one layer) starts at the linear solution instead of the authors' random weights
+  (:func:`init_params_pca`): the network's output is then tanh of the training features projected onto their K
+  leading principal directions. After the authors' 2000 Adam steps on the same Eq. 8 (same splits and K):
+  Eq. 8 at the end 7.58 against 14.3 (bar, 500), 11.7 against 16.7 (body, 800), 31.1 against 41.2 (bar, 2400),
+  12.7 against 18.9 (body, 3000); held-out E_rms 9.38 against 14.4, 104.0 against 102.7, 9.37 against 13.6,
+  36.8 against 42.7, and 12.3 against 60.4 on an 800-vertex body with 100 training poses and K = 50.
 """
 
 from __future__ import annotations
@@ -77,6 +83,11 @@ LOSS_TERMS = ("total", "reconstruction", "omega", "z_penalty")
 
 #: What :func:`fit` can minimise Eq. 8 with: the authors' Adam, or L-BFGS (a departure, opt-in).
 OPTIMIZERS = ("adam", "lbfgs")
+#: How :func:`fit` starts: the authors' random weights, or the linear solution (a departure, opt-in).
+INITS = ("normal", "pca")
+#: Slope a of the first layer under ``init="pca"``: on features in [-0.95, 0.95], tanh(a x) = a x to a
+#: relative (0.95 a)^2 / 3, 0.3 % at a = 0.1, so the encoder starts linear.
+PCA_INIT_SLOPE = 0.1
 #: File format tag stored in every model and checkpoint file.
 FORMAT = "meshae.Model/1"
 
@@ -130,6 +141,35 @@ def init_params(key, n_verts: int, n_components: int, layers: int = 1, std: floa
         "conv": [conv.init_conv(k, MU, MU, std) for k in keys[:layers]],
         "C": std * jax.random.normal(keys[-1], (n_components, MU * n_verts), jnp.float32),
         "dec_b": [jnp.zeros((MU,), jnp.float32) for _ in range(layers)],
+    }
+
+
+def init_params_pca(key, X, n_components: int, std: float = 0.02, slope: float = PCA_INIT_SLOPE) -> dict:
+    """One-layer parameters at which the network is PCA of the scaled training features X (N, V, 9).
+
+    W_point = a I, W_neighbour = 0 and every bias 0 (a = ``slope``), so the encoder's output is
+    f = tanh(a X) ~ a X. C = V_K^T / a, where the rows of V_K^T are the K leading right singular vectors of
+    F = tanh(a X) as an (N, 9V) matrix, uncentred (the tied network has no mean shape: the first direction
+    carries it). Then z = C f are the coordinates of X in that basis, the decoder's pre-activation is
+    a C^T z = P_K X (P_K the orthogonal projector onto the K directions, up to the encoder's 0.3 %), and the
+    network outputs tanh(P_K X): a rank-K linear reconstruction squashed once by the decoder's tanh. Rows of C
+    beyond the rank of F (K > N) are drawn N(0, std^2) from ``key``, as :func:`init_params` does.
+
+    Only for one layer: with two or more, the decoder's last layer (tied to the small first one) would have to
+    expand what the first one shrank. Returns the pytree of :func:`init_params`.
+    """
+    X = np.asarray(X, np.float64)
+    n, n_verts = X.shape[0], X.shape[1]
+    F = np.tanh(slope * X).reshape(n, MU * n_verts)
+    _, _, vt = np.linalg.svd(F, full_matrices=False)
+    rank = min(n_components, len(vt))
+    C = np.array(std * jax.random.normal(key, (n_components, MU * n_verts), jnp.float32))
+    C[:rank] = vt[:rank] / slope
+    return {
+        "conv": [{"w_point": slope * jnp.eye(MU, dtype=jnp.float32), "w_neighbour": jnp.zeros((MU, MU), jnp.float32),
+                  "b": jnp.zeros((MU,), jnp.float32)}],
+        "C": jnp.asarray(C, jnp.float32),
+        "dec_b": [jnp.zeros((MU,), jnp.float32)],
     }
 
 
@@ -288,8 +328,8 @@ class Model:
     Attributes: ``rest`` (V, 3) and ``faces`` (F, 3) of the reference mesh; ``scaler`` (the
     :class:`meshae.acap.FeatureScaler` fitted on the training features); ``params`` (numpy float32 pytree, see
     :func:`init_params`); ``settings`` (dict: n_components, layers, weights, lambda1, lambda2, theta, d_min, d_max,
-    learning_rate, batch_size, seed, init_std, optimizer, steps); ``history`` (dict of (steps,) float64 arrays, one
-    per :data:`LOSS_TERMS`, the loss before each update); ``train_seconds`` (the whole :func:`fit`) and ``timings``
+    learning_rate, batch_size, seed, init_std, init, optimizer, steps); ``history`` (dict of (steps,) float64 arrays,
+    one per :data:`LOSS_TERMS`, the loss before each update); ``train_seconds`` (the whole :func:`fit`) and ``timings``
     (seconds per phase: ``features``, ``geodesics``, ``compile``, ``training``); ``train_codes`` (N_train, K), the
     latent codes Z of the training shapes under the final parameters (what Sec. 5's component analysis takes its
     Z_min, Z_max from), or None.
@@ -586,6 +626,7 @@ def _load_checkpoint(path, optimizer, params, fingerprint: str, settings: dict):
         raise MeshError(f"{path}: this checkpoint was made from other training data (another mesh, other frames "
                         "or other feature settings); it cannot resume this run")
     saved = json.loads(str(arrays["settings"]))
+    saved.setdefault("init", "normal")  # checkpoints written before init existed started the authors' way
     saved.setdefault("optimizer", "adam")  # checkpoints written before the option existed were Adam's
     differ = [k for k in settings if k != "steps" and saved.get(k) != settings[k]]
     if differ:
@@ -608,7 +649,7 @@ def _load_checkpoint(path, optimizer, params, fingerprint: str, settings: dict):
 def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layers: int = 1,
         learning_rate: float = 1e-3, batch_size: int | None = None, lambda1: float = 0.5, lambda2: float = 0.5,
         theta: float = 5.0, d_min: float = 0.2, d_max: float = 0.4, weights: str = acap.DEFAULT_WEIGHTS,
-        init_std: float = 0.02, optimizer: str = "adam", features=None, distances=None,
+        init_std: float = 0.02, init: str = "normal", optimizer: str = "adam", features=None, distances=None,
         checkpoint_every: int = 200, checkpoint_dir=None, resume=None, progress: bool = True) -> Model:
     """Train the autoencoder of Sec. 4 on a set of shapes and return the :class:`Model`.
 
@@ -625,6 +666,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     lambda1, lambda2, theta, d_min, d_max : Eq. 8's weights, Eq. 7's theta, Eq. 5's ramp.
     weights : the ACAP edge weights (features and reconstruction use the same).
     init_std : standard deviation of the initial weights (the authors': 0.02).
+    init : "normal" (the authors' random weights) or "pca" (a departure, opt-in, one layer only: start where the
+        network reconstructs the training features as their K leading principal directions do, see
+        :func:`init_params_pca`; the rows of C beyond N_train, if any, are drawn with ``init_std``).
     features : precomputed unscaled ACAP features (N, V, 9) of ``data``'s frames (else computed here).
     distances : precomputed normalised geodesic distances (V, V) (else :func:`meshae.geodesic.distances`).
     checkpoint_every, checkpoint_dir : write ``checkpoint_dir/step_NNNNNN.npz`` every that many steps and at
@@ -635,14 +679,15 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     progress : show a tqdm bar with the loss terms.
 
     Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
-    unknown optimizer or L-BFGS with mini-batches, a checkpoint of other data or other settings;
+    unknown optimizer or L-BFGS with mini-batches, an unknown init or init="pca" with several layers, a
+    checkpoint of other data or other settings;
     :class:`DivergenceError` when the loss becomes non-finite (naming the step).
     """
     started = time.perf_counter()
     seq = _as_sequence(data)
     n_components, layers, steps = _check_int(n_components, "n_components"), _check_int(layers, "layers"), \
         _check_int(steps, "steps", minimum=0)
-    batch_size = _check_training_settings(seq.n_frames, batch_size, learning_rate, optimizer, init_std)
+    batch_size = _check_training_settings(seq.n_frames, batch_size, learning_rate, optimizer, init_std, init, layers)
     if checkpoint_dir is not None:
         checkpoint_every = _check_int(checkpoint_every, "checkpoint_every")
 
@@ -659,7 +704,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     settings = {"n_components": n_components, "layers": layers, "weights": weights, "lambda1": float(lambda1),
                 "lambda2": float(lambda2), "theta": float(theta), "d_min": float(d_min), "d_max": float(d_max),
                 "learning_rate": float(learning_rate), "batch_size": batch_size, "seed": int(seed),
-                "init_std": float(init_std), "optimizer": optimizer, "steps": steps}
+                "init_std": float(init_std), "init": init, "optimizer": optimizer, "steps": steps}
     hyper = {"lambda1": float(lambda1), "lambda2": float(lambda2), "theta": float(theta)}
     if optimizer == "adam":
         opt = optax.adam(learning_rate)
@@ -668,7 +713,10 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         opt = optax.lbfgs()
         step_fn = make_lbfgs_step(opt, hyper)
     key = jax.random.PRNGKey(seed)
-    params = init_params(jax.random.fold_in(key, 0), seq.n_verts, n_components, layers, std=init_std)
+    if init == "pca":
+        params = init_params_pca(jax.random.fold_in(key, 0), X, n_components, std=init_std)
+    else:
+        params = init_params(jax.random.fold_in(key, 0), seq.n_verts, n_components, layers, std=init_std)
     opt_state = opt.init(params)
     fingerprint = _fingerprint(X, seq.faces)
     history = {k: np.full(steps, np.nan) for k in LOSS_TERMS}
@@ -717,7 +765,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     return model
 
 
-def _check_training_settings(n_frames: int, batch_size, learning_rate, optimizer: str, init_std) -> int | None:
+def _check_training_settings(n_frames: int, batch_size, learning_rate, optimizer: str, init_std, init: str,
+                             layers: int) -> int | None:
     """fit's checks of the optimiser settings against the number of training shapes; the checked batch size."""
     if n_frames < 2:
         raise ValueError(f"fit needs at least 2 training shapes, got {n_frames}")
@@ -734,6 +783,11 @@ def _check_training_settings(n_frames: int, batch_size, learning_rate, optimizer
                          f"objective); got batch_size={batch_size}")
     if not (init_std > 0 and np.isfinite(init_std)):
         raise ValueError(f"init_std must be a positive number, got {init_std}")
+    if init not in INITS:
+        raise ValueError(f"init must be one of {INITS}, got {init!r}")
+    if init == "pca" and layers != 1:
+        raise ValueError(f"init='pca' starts one convolution layer at the linear solution; got layers={layers} "
+                         "(the decoder's layers, tied to the encoder's, cannot all start linear)")
     return batch_size
 
 
