@@ -100,22 +100,15 @@ def test_fit_force_replaces_and_cleans_stale_components(tmp_path, data_dir):
     assert json.loads((out / "report.json").read_text())["train"] == [0, 2, 4, 6, 8]
 
 
-def test_fit_optimizer_option_reaches_the_library_and_the_report(tmp_path, data_dir):
-    assert cli.OPTIMIZERS == mm.OPTIMIZERS
+@pytest.mark.parametrize("option, value, names", [("optimizer", "lbfgs", (cli.OPTIMIZERS, mm.OPTIMIZERS)),
+                                                   ("init", "pca", (cli.INITS, mm.INITS))])
+def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option, value, names):
+    assert names[0] == names[1]          # the CLI spells the library's choices out (no JAX import for --help)
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
-                     "--optimizer", "lbfgs"]) == 0
-    assert mm.Model.load(out / "model.npz").settings["optimizer"] == "lbfgs"
-    assert json.loads((out / "report.json").read_text())["settings"]["optimizer"] == "lbfgs"
-
-
-def test_fit_init_option_reaches_the_library_and_the_report(tmp_path, data_dir):
-    assert cli.INITS == mm.INITS
-    out = tmp_path / "run"
-    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
-                     "--init", "pca"]) == 0
-    assert mm.Model.load(out / "model.npz").settings["init"] == "pca"
-    assert json.loads((out / "report.json").read_text())["settings"]["init"] == "pca"
+                     f"--{option}", value]) == 0
+    assert mm.Model.load(out / "model.npz").settings[option] == value
+    assert json.loads((out / "report.json").read_text())["settings"][option] == value
 
 
 def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
