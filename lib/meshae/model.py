@@ -152,13 +152,16 @@ def init_params_pca(key, X, n_components: int, std: float = 0.02, slope: float =
     F = tanh(a X) as an (N, 9V) matrix, uncentred (the tied network has no mean shape: the first direction
     carries it). Then z = C f are the coordinates of X in that basis, the decoder's pre-activation is
     a C^T z = P_K X (P_K the orthogonal projector onto the K directions, up to the encoder's 0.3 %), and the
-    network outputs tanh(P_K X): a rank-K linear reconstruction squashed once by the decoder's tanh. Rows of C
-    beyond the rank of F (K > N) are drawn N(0, std^2) from ``key``, as :func:`init_params` does.
+    network outputs tanh(P_K X): a rank-K linear reconstruction squashed once by the decoder's tanh. With more
+    components than shapes (K > N) the rows past the N singular vectors are drawn N(0, std^2) from ``key``, as
+    :func:`init_params` does.
 
     Only for one layer: with two or more, the decoder's last layer (tied to the small first one) would have to
     expand what the first one shrank. Returns the pytree of :func:`init_params`.
     """
     X = np.asarray(X, np.float64)
+    if X.ndim != 3 or X.shape[2] != MU or not np.isfinite(X).all():
+        raise ValueError(f"init_params_pca needs finite scaled features (N, V, {MU}), got shape {X.shape}")
     n, n_verts = X.shape[0], X.shape[1]
     F = np.tanh(slope * X).reshape(n, MU * n_verts)
     _, _, vt = np.linalg.svd(F, full_matrices=False)
