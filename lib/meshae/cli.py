@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
                    "weights) or pca (start where the network reconstructs the training shapes as PCA of their "
                    "features does; one layer only: after 2000 Adam steps the held-out error was from 1.2 %% higher "
-                   "to 5 times lower on the course's meshes)")
+                   "to 5 times lower on the course's meshes; with lbfgs it did worse than the default)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
     split = p.add_mutually_exclusive_group()

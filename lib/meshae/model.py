@@ -53,7 +53,9 @@ Departures from the authors' released code (none changes the model or the loss):
   leading principal directions. After the authors' 2000 Adam steps on the same Eq. 8 (same splits and K):
   Eq. 8 at the end 7.58 against 14.3 (bar, 500), 11.7 against 16.7 (body, 800), 31.1 against 41.2 (bar, 2400),
   12.7 against 18.9 (body, 3000); held-out E_rms 9.38 against 14.4, 104.0 against 102.7, 9.37 against 13.6,
-  36.8 against 42.7, and 12.3 against 60.4 on an 800-vertex body with 100 training poses and K = 50.
+  36.8 against 42.7, and 12.3 against 60.4 on an 800-vertex body with 100 training poses and K = 50. It is a
+  start for Adam: L-BFGS from it stalled on the non-smooth Eq. 8 (bar, 2400: 62.0 after 2000 iterations against
+  4.57 from the authors' start).
 """
 
 from __future__ import annotations
@@ -671,7 +673,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     init_std : standard deviation of the initial weights (the authors': 0.02).
     init : "normal" (the authors' random weights) or "pca" (a departure, opt-in, one layer only: start where the
         network reconstructs the training features as their K leading principal directions do, see
-        :func:`init_params_pca`; the rows of C beyond N_train, if any, are drawn with ``init_std``).
+        :func:`init_params_pca`; the rows of C beyond N_train, if any, are drawn with ``init_std``). Measured
+        with Adam, which it helps; L-BFGS from it stalled with the regularisers on (notebook 06).
     features : precomputed unscaled ACAP features (N, V, 9) of ``data``'s frames (else computed here).
     distances : precomputed normalised geodesic distances (V, V) (else :func:`meshae.geodesic.distances`).
     checkpoint_every, checkpoint_dir : write ``checkpoint_dir/step_NNNNNN.npz`` every that many steps and at
