@@ -104,9 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's; a "
                    "whole fit took 2 to 13 times as long on the course's meshes)")
     p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
-                   "weights) or pca (start where the network reconstructs the training shapes as PCA of their "
-                   "features does; one layer only: after 2000 Adam steps the held-out error was from 1.2 %% higher "
-                   "to 5 times lower on the course's meshes; with lbfgs it did worse than the default)")
+                   "weights) or pca (start where the network's linear part is PCA of the training features, "
+                   "squashed by the decoder's tanh; one layer only: after 2000 Adam steps the held-out error was from "
+                   "1.2 %% higher to 5.7 times lower on the course's meshes; with lbfgs it did worse than the default)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
     split = p.add_mutually_exclusive_group()

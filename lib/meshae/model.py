@@ -53,9 +53,9 @@ Departures from the authors' released code (none changes the model or the loss):
   leading principal directions. After the authors' 2000 Adam steps on the same Eq. 8 (same splits and K):
   Eq. 8 at the end 7.58 against 14.3 (bar, 500), 11.7 against 16.7 (body, 800), 31.1 against 41.2 (bar, 2400),
   12.7 against 18.9 (body, 3000); held-out E_rms 9.38 against 14.4, 104.0 against 102.7, 9.37 against 13.6,
-  36.8 against 42.7, and 12.3 against 60.4 on an 800-vertex body with 100 training poses and K = 50. It is a
-  start for Adam: L-BFGS from it stalled on the non-smooth Eq. 8 (bar, 2400: 62.0 after 2000 iterations against
-  4.57 from the authors' start).
+  36.8 against 42.7, and 10.6 against 60.4 on an 800-vertex body with 100 training poses and K = 50 (47.9
+  before training: the decoder's tanh squashes the linear solution). It is a start for Adam: L-BFGS from it
+  stalled on the non-smooth Eq. 8 (bar, 2400: 62.0 after 2000 iterations against 4.57 from the authors' start).
 """
 
 from __future__ import annotations
@@ -147,14 +147,16 @@ def init_params(key, n_verts: int, n_components: int, layers: int = 1, std: floa
 
 
 def init_params_pca(key, X, n_components: int, std: float = 0.02, slope: float = PCA_INIT_SLOPE) -> dict:
-    """One-layer parameters at which the network is PCA of the scaled training features X (N, V, 9).
+    """One-layer parameters at which the network's linear part is PCA of the scaled training features X (N, V, 9).
 
     W_point = a I, W_neighbour = 0 and every bias 0 (a = ``slope``), so the encoder's output is
     f = tanh(a X) ~ a X. C = V_K^T / a, where the rows of V_K^T are the K leading right singular vectors of
     F = tanh(a X) as an (N, 9V) matrix, uncentred (the tied network has no mean shape: the first direction
     carries it). Then z = C f are the coordinates of X in that basis, the decoder's pre-activation is
     a C^T z = P_K X (P_K the orthogonal projector onto the K directions, up to the encoder's 0.3 %), and the
-    network outputs tanh(P_K X): a rank-K linear reconstruction squashed once by the decoder's tanh. With more
+    network outputs tanh(P_K X): a rank-K linear reconstruction squashed once by the decoder's tanh. That squash
+    is not small at the authors' range (tanh(0.95) = 0.74): before training, held-out E_rms 47.9 on an 800-vertex
+    body with 100 training poses and K = 50, where PCA on the same features gets 4.41 (notebook 06). With more
     components than shapes (K > N) the rows past the N singular vectors are drawn N(0, std^2) from ``key``, as
     :func:`init_params` does.
 
@@ -672,7 +674,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     weights : the ACAP edge weights (features and reconstruction use the same).
     init_std : standard deviation of the initial weights (the authors': 0.02).
     init : "normal" (the authors' random weights) or "pca" (a departure, opt-in, one layer only: start where the
-        network reconstructs the training features as their K leading principal directions do, see
+        network's linear part reconstructs the training features as their K leading principal directions do, see
         :func:`init_params_pca`; the rows of C beyond N_train, if any, are drawn with ``init_std``). Measured
         with Adam, which it helps; L-BFGS from it stalled with the regularisers on (notebook 06).
     features : precomputed unscaled ACAP features (N, V, 9) of ``data``'s frames (else computed here).
