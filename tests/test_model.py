@@ -392,9 +392,8 @@ def test_pca_start_generalises_better_and_stays_local(held_out):
     lam = np.asarray(sparsity.support_weights(geodesic.distances(seq.rest, seq.faces)))
 
     def in_support(m):
-        norms = np.sum(m.components ** 2, axis=-1)                         # (K, V) ||C_k^i||^2
-        inside = lam[np.argmax(norms, axis=1)] < 1                         # within d_max of the centre c_k
-        return np.mean(np.sum(norms * inside, axis=1) / np.sum(norms, axis=1))
+        # the mean share of each component's squared norm within d_max of its centre c_k
+        return float(np.mean(sparsity.support_share(m.params["C"], lam)))
 
     assert in_support(warm) > max(0.85, in_support(model)), (in_support(warm), in_support(model))
 

@@ -129,6 +129,24 @@ def test_no_gradient_through_the_centre():
     np.testing.assert_allclose(g_full, fixed, rtol=1e-6)
 
 
+def test_support_share_by_hand_and_against_a_loop():
+    """Two vertices inside the support (Lambda < 1), one outside: the share of the squared norm inside."""
+    lam = np.array([[0.0, 0.5, 1.0], [0.5, 0.0, 1.0], [1.0, 1.0, 0.0]])
+    c = jnp.array([[3.0, 1.0, 2.0], [0.0, 0.0, 0.0], [0.0, 1.0, 4.0]])    # mu = 1; centres 0, (0), 2
+    np.testing.assert_allclose(sparsity.support_share(c, lam), [10 / 14, 0.0, 16 / 17], rtol=1e-6)
+    lam = toy_lambda()
+    for seed in range(3):
+        c = toy_c(seed, zero_blocks=[(1, 2)])
+        expect = []
+        for k in range(K):
+            sq = [float(np.sum(c[k, i * MU:(i + 1) * MU] ** 2)) for i in range(V)]
+            centre = int(np.argmax(sq))
+            expect.append(sum(s for i, s in enumerate(sq) if lam[i, centre] < 1) / sum(sq))
+        np.testing.assert_allclose(sparsity.support_share(jnp.asarray(c), lam), expect, rtol=1e-6)
+    with pytest.raises(MeshError):
+        sparsity.support_share(jnp.asarray(toy_c()), lam[:-1])
+
+
 def test_z_penalty_values_by_hand():
     # N = 3 shapes, K = 2 components: max |Z| per component = 7 and 4
     z = jnp.array([[1.0, -4.0], [-7.0, 2.0], [3.0, 0.5]])

@@ -11,6 +11,8 @@ of their (mu V, K) matrix, which is our C transposed).
 - :func:`omega`, Eq. 4: the geodesically weighted group sparsity of C.
 - :func:`z_penalty`, Eq. 7 as the authors ran it (a hinge), against the C/alpha,
   alpha Z scaling ambiguity.
+- :func:`support_share`: how local a C is, the share of each component's squared norm
+  inside its support (a measurement, not part of the loss).
 
 Everything is differentiable where it should be (omega in C, z_penalty in Z) and
 has no NaN gradient anywhere: the group norm at an exactly zero C_k^i returns 0
@@ -89,6 +91,24 @@ def omega(C, lam):
     norms = component_norms(C, n_verts)                          # (K, V)
     rows = lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)]  # (K, V): Lambda_{i, c_k}
     return jnp.mean(jnp.sum(rows.astype(norms.dtype) * norms, axis=1))
+
+
+def support_share(C, lam):
+    """The share of each component's squared norm inside its support: (K,), each in [0, 1].
+
+    share_k = sum_i [Lambda_{i, c_k} < 1] ||C_k^i||^2 / sum_i ||C_k^i||^2, with c_k the centre of Eq. 6 and
+    Lambda_{i, c_k} < 1 where vertex i lies within d_max of it (Eq. 5): 1 for a component that Omega does not
+    penalise at its ramp's far end, the fraction of its energy outside otherwise. C: (K, mu V); lam: the (V, V)
+    Lambda matrix. A component that is exactly zero has no support to speak of: share 0 (not NaN).
+    """
+    lam = jnp.asarray(lam)
+    n_verts = lam.shape[0]
+    if lam.ndim != 2 or lam.shape[1] != n_verts:
+        raise MeshError(f"lam must be the (V, V) Lambda matrix, got shape {lam.shape}")
+    sq = jnp.square(component_norms(C, n_verts))                         # (K, V)
+    inside = lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)] < 1     # (K, V)
+    total = jnp.sum(sq, axis=1)
+    return jnp.where(total > 0, jnp.sum(jnp.where(inside, sq, 0.0), axis=1) / jnp.where(total > 0, total, 1.0), 0.0)
 
 
 def z_penalty(Z, theta: float = 5.0):
