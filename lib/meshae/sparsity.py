@@ -97,9 +97,9 @@ def support_share(C, lam):
     """The share of each component's squared norm inside its support: (K,), each in [0, 1].
 
     share_k = sum_i [Lambda_{i, c_k} < 1] ||C_k^i||^2 / sum_i ||C_k^i||^2, with c_k the centre of Eq. 6 and
-    Lambda_{i, c_k} < 1 where vertex i lies within d_max of it (Eq. 5): 1 for a component that Omega does not
-    penalise at its ramp's far end, the fraction of its energy outside otherwise. C: (K, mu V); lam: the (V, V)
-    Lambda matrix. A component that is exactly zero has no support to speak of: share 0 (not NaN).
+    Lambda_{i, c_k} < 1 where vertex i lies within d_max of it (Eq. 5): 1 when the whole component lies within
+    d_max of its centre, less by the fraction of its squared norm beyond. C: (K, mu V); lam: the (V, V) Lambda
+    matrix. A component that is exactly zero has no support to speak of: share 0 (not NaN).
     """
     lam = jnp.asarray(lam)
     n_verts = lam.shape[0]
