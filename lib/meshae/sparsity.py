@@ -76,6 +76,15 @@ def centres(C, n_verts: int, mu: int):
     return jnp.argmax(jnp.sum(split * split, axis=-1), axis=1).astype(jnp.int32)
 
 
+def _norms_and_centre_weights(C, lam):
+    """||C_k^i||_2 and Lambda_{i, c_k} (Eq. 6's centre c_k), both (K, V), from C (K, mu V) and the (V, V) lam."""
+    lam = jnp.asarray(lam)
+    n_verts = lam.shape[0]
+    if lam.ndim != 2 or lam.shape[1] != n_verts:
+        raise MeshError(f"lam must be the (V, V) Lambda matrix, got shape {lam.shape}")
+    return component_norms(C, n_verts), lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)]
+
+
 def omega(C, lam):
     """Eq. 4: Omega(C) = (1/K) sum_k sum_i Lambda_{i, c_k} ||C_k^i||_2.
 
@@ -84,12 +93,7 @@ def omega(C, lam):
     The centres c_k (Eq. 6) are taken from the current C; the Lambda row of component k
     is the row of ``lam`` at c_k. Returns a scalar, differentiable in C (not through c_k).
     """
-    lam = jnp.asarray(lam)
-    n_verts = lam.shape[0]
-    if lam.ndim != 2 or lam.shape[1] != n_verts:
-        raise MeshError(f"lam must be the (V, V) Lambda matrix, got shape {lam.shape}")
-    norms = component_norms(C, n_verts)                          # (K, V)
-    rows = lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)]  # (K, V): Lambda_{i, c_k}
+    norms, rows = _norms_and_centre_weights(C, lam)
     return jnp.mean(jnp.sum(rows.astype(norms.dtype) * norms, axis=1))
 
 
@@ -101,12 +105,8 @@ def support_share(C, lam):
     d_max of its centre, less by the fraction of its squared norm beyond. C: (K, mu V); lam: the (V, V) Lambda
     matrix. A component that is exactly zero has no support to speak of: share 0 (not NaN).
     """
-    lam = jnp.asarray(lam)
-    n_verts = lam.shape[0]
-    if lam.ndim != 2 or lam.shape[1] != n_verts:
-        raise MeshError(f"lam must be the (V, V) Lambda matrix, got shape {lam.shape}")
-    sq = jnp.square(component_norms(C, n_verts))                         # (K, V)
-    inside = lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)] < 1     # (K, V)
+    norms, rows = _norms_and_centre_weights(C, lam)
+    sq, inside = jnp.square(norms), rows < 1
     total = jnp.sum(sq, axis=1)
     return jnp.where(total > 0, jnp.sum(jnp.where(inside, sq, 0.0), axis=1) / jnp.where(total > 0, total, 1.0), 0.0)
 
