@@ -83,6 +83,36 @@ def test_fit_writes_model_codes_report_and_ranked_components(fitted, bar):
     assert not list(fitted.rglob(".*.tmp")) and not list(fitted.rglob("*.tmp.npz"))
 
 
+def test_fit_reports_the_linear_baselines_at_the_same_k(fitted, bar, tmp_path, data_dir):
+    """report.json's baselines: PCA on positions against a numpy SVD written here, PCA on ACAP features against
+    meshae.baselines; --no-baselines leaves them out."""
+    from meshae import baselines
+
+    report = json.loads((fitted / "report.json").read_text())
+    linear = report["baselines"]
+    train, test = np.array(report["train"]), np.array(report["test"])
+    assert linear["n_components"] == K
+    Y = bar.frames[train].reshape(len(train), -1)
+    mean = Y.mean(axis=0)
+    basis = np.linalg.svd(Y - mean, full_matrices=False)[2][:K]
+    for split, idx in [("train", train), ("test", test)]:
+        flat = bar.frames[idx].reshape(len(idx), -1) - mean
+        approx = (flat @ basis.T @ basis + mean).reshape(len(idx), -1, 3)
+        np.testing.assert_allclose(linear["pca_positions"][split], metrics.e_rms(bar.frames[idx], approx),
+                                   rtol=1e-9)
+        pca = baselines.PCA(space="acap").fit(bar.subset(train), K)
+        np.testing.assert_allclose(linear["pca_acap"][split], metrics.e_rms(bar.frames[idx],
+                                   pca.reconstruct(bar.frames[idx])), rtol=1e-9)
+    out = tmp_path / "plain"
+    assert cli.main(["fit", str(data_dir), "--components", "2", "--out", str(out), "--steps", "2", "--quiet",
+                     "--no-baselines"]) == 0
+    assert "baselines" not in json.loads((out / "report.json").read_text())
+    out = tmp_path / "wide"   # K above the 5 training shapes: PCA has only 5 directions
+    assert cli.main(["fit", str(data_dir), "--components", "7", "--out", str(out), "--steps", "2", "--quiet",
+                     "--train-every", "2"]) == 0
+    assert json.loads((out / "report.json").read_text())["baselines"]["n_components"] == 5
+
+
 def test_fit_refuses_an_existing_output_unless_forced(capsys, fitted, data_dir):
     before = (fitted / "model.npz").read_bytes()
     argv = ["fit", str(data_dir), "-K", "2", "--out", str(fitted), "--steps", "2", "--quiet"]

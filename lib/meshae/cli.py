@@ -3,7 +3,8 @@
 ``python -m meshae SUBCOMMAND ...`` or the console script ``meshae``::
 
     meshae fit DATA... --components K --out DIR [--steps N] [--seed S] [--layers L]
-                       [--test-every k | --train-every k] [--align] [--reference FILE] [--force]
+                       [--test-every k | --train-every k] [--align] [--reference FILE] [--no-baselines]
+                       [--force]
     meshae reconstruct --model DIR/model.npz DATA... --out DIR2 [--align] [--force]
     meshae synthesize --model DIR/model.npz --weights 3=1.0,7=0.5 --out new.obj [--png new.png] [--force]
     meshae components --model DIR/model.npz --out DIR3 [--force]
@@ -117,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--align", action="store_true", help="remove rigid motion first: rotate and translate each "
                    "shape onto the reference (Procrustes), as the paper does for Swing and Jumping")
     p.add_argument("--reference", type=Path, metavar="FILE", help="the reference mesh (default: the first file)")
+    p.add_argument("--no-baselines", dest="baselines", action="store_false", help="skip the linear baselines "
+                   "(by default report.json also gives E_rms of PCA on positions and PCA on ACAP features at the "
+                   "same K, fitted on the same training shapes, to compare the autoencoder with)")
     _common(p)
     p.set_defaults(run=cmd_fit)
 
@@ -223,6 +227,8 @@ def cmd_fit(args) -> None:
         error["test"] = metrics.e_rms(seq.frames[test], model.reconstruct(seq.frames[test]))
     _save_model(model, codes, out)
     comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet)
+    written = time.perf_counter()
+    linear = _baseline_errors(seq, train, test, args.components) if args.baselines else None
     report = {
         "data": [str(d) for d in args.data], "name": seq.name, "n_verts": seq.n_verts, "n_faces": seq.n_faces,
         "n_shapes": n, "train": train.tolist(), "test": test.tolist(), "align": bool(args.align),
@@ -231,14 +237,37 @@ def cmd_fit(args) -> None:
         "loss": {k: {"first": float(v[0]), "last": float(v[-1]), "min": float(np.min(v))}
                  for k, v in model.history.items() if len(v)},
         "e_rms": error, "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed",
-        "seconds": {"load": loaded - started, "train": trained - loaded,
+        "seconds": {"load": loaded - started, "train": trained - loaded, "baselines": time.perf_counter() - written,
                     "total": time.perf_counter() - started},
         "components": [_component_summary(c) for c in comps],
     }
+    if linear is not None:
+        report["baselines"] = linear
     _write_atomic(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
     test_text = f", held out {error['test']:.3f}" if "test" in error else ""
     _say(args, f"fit: E_rms training {error['train']:.3f}{test_text}; wrote {out / MODEL_FILE}, {out / REPORT_FILE}"
                f" and {len(comps)} components in {out / COMPONENTS_DIR} ({time.perf_counter() - started:.1f} s)")
+    if linear is not None:
+        split, which = ("test", "held out") if "test" in error else ("train", "training")
+        _say(args, f"fit: linear baselines at K={linear['n_components']}, E_rms {which}: PCA on positions "
+                   f"{linear['pca_positions'][split]:.3f}, PCA on ACAP features {linear['pca_acap'][split]:.3f}")
+
+
+def _baseline_errors(seq, train, test, n_components: int) -> dict:
+    """E_rms of PCA on positions and PCA on scaled ACAP features fitted on the training shapes, at the model's K
+    (at most the number of training shapes, as many directions as exist): the linear bases the course compares
+    the autoencoder with (notebook 06's quality table), on the user's own data."""
+    from . import baselines, metrics
+
+    k = min(n_components, len(train))
+    out = {"n_components": k, "note": "PCA around the training mean, fitted on the training shapes; E_rms as "
+           "for the autoencoder"}
+    for name, space in [("pca_positions", "positions"), ("pca_acap", "acap")]:
+        pca = baselines.PCA(space=space).fit(seq.subset(train), k)
+        out[name] = {"train": metrics.e_rms(seq.frames[train], pca.reconstruct(seq.frames[train]))}
+        if len(test):
+            out[name]["test"] = metrics.e_rms(seq.frames[test], pca.reconstruct(seq.frames[test]))
+    return out
 
 
 def cmd_reconstruct(args) -> None:
