@@ -59,6 +59,22 @@ at 15.7-20.4 GB/s that is a memory floor of 16.7-21.7 ms, 3.9-5.1x the flop floo
 that the centres need; without it the floor is 6 % lower). The step is bound by memory traffic, not
 arithmetic: "within 3x of the flop floor" would need XLA to move under about 200-250 MB per step, fewer passes
 over the (70, 19800) activations than its fusion makes.
+
+Re-measured 2026-12-15 21:40 UTC, same code: step 40.1 ms (38.2 ms in a --skip-fits run an hour earlier),
+1119 MFLOP, matmul 272.7 GFLOP/s, floor 4.1 ms, step / floor 9.8x (8.5x); the six products alone 9.9 ms, 2.40x
+the floor; the memory rate came out at 31-36 GB/s this time (15.7-20.4 before), which puts the memory floor at
+9.4-10.9 ms, 2.3-2.5x the flop floor, and the step at 3.4-4.3x it. So the traffic alone would not rule out 3x
+on that day's machine; the products plus XLA's passes do. Whole fits: V 2200, 2000 steps, 90.7 s, peak 638 MB;
+V 10000, 200 steps, 64.7 s, 1677 MB.
+
+Tried 2026-12-15 and not adopted (old and new step compiled in one process, timed in interleaved rounds so that
+the machine's drift hits both): the two products whose result is (B, K) written with the K-row operand first,
+(C f^T)^T, with custom VJPs to keep that orientation in the backward pass (alone 2.8 ms either way: XLA
+canonicalises it); the tied decoder layer's 1-ring mean applied after its channel product instead of before; a
+vertex-major copy of C for that mean (XLA fuses the transposes back into the gathers); that copy written by a
+batched product; and a channel-major first layer (its forward 2x faster alone, forward and gradient together
+1.5x slower). One comparison put the first two together at 0.91 of the step, another with five variants
+interleaved at 0.97-1.05: within what runs vary by, so none is in the library.
 """
 
 from __future__ import annotations
