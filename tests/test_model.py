@@ -402,7 +402,8 @@ def test_pca_start_generalises_better_and_stays_local(held_out):
                    "equal K < N_train on held-out frames (here E_rms ~25 against 2.8 for PCA on positions and 1.6 "
                    "for PCA on ACAP features); see notebooks/06_training.ipynb. Strict: an XPASS flags a change.")
 def test_autoencoder_beats_pca_on_unseen_frames(held_out):
-    """The paper's claim, at reduced size: held-out E_rms below PCA on positions and on ACAP features."""
+    """Issue 4's criterion, at reduced size: held-out E_rms below PCA on positions and on ACAP features. (The
+    paper's own claim is against SPLOCS and its variants, notebook 09; it never compares with PCA.)"""
     seq, train, test, model = held_out
     truth = seq.frames[test]
     K = model.n_components
