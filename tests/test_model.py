@@ -4,6 +4,7 @@ is reproducible (same seed, resumed checkpoints: bitwise), divergence and bad in
 from __future__ import annotations
 
 import json
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -288,6 +289,24 @@ def test_divergence_stops_with_the_step(bar):
 
 
 # --- bad input -------------------------------------------------------------------------------------------------
+
+def test_a_collapsed_network_is_named_and_a_learning_one_is_not(bar, trained):
+    """Two layers without the regularisers at lr 1e-2 saturate: every shape decodes alike (spread 0 measured),
+    and fit warns; the 30-step fixture learned (spread ~0.2) and the fit below from the same data does not warn."""
+    with pytest.warns(RuntimeWarning, match="decodes every training shape to the same features"):
+        dead = mm.fit(bar, n_components=4, steps=300, layers=2, lambda1=0.0, lambda2=0.0, learning_rate=1e-2,
+                      progress=False)
+    X = jnp.asarray(scaled_features(bar))
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    assert mm.decoded_spread(dead._jax_params(), op, X) < mm.COLLAPSE_SPREAD
+    codes = dead.encode(bar.frames)
+    np.testing.assert_allclose(dead.decode_features(codes), dead.decode_features(codes[:1]).repeat(len(codes), 0),
+                               rtol=0, atol=1e-12)
+    assert mm.decoded_spread(trained._jax_params(), op, X) > 0.05
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mm.fit(bar, n_components=4, steps=30, progress=False)
+
 
 def test_bad_arguments_are_refused(bar):
     with pytest.raises(ValueError, match="n_components"):

@@ -109,7 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "squashed by the decoder's tanh; one layer only: after 2000 Adam steps the held-out error was from "
                    "1.2 %% higher to 5.7 times lower on the course's meshes; with lbfgs it did worse than the default)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
-    p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1)")
+    p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1, the authors'; "
+                   "on the course's body with 100 training poses, K = 50, 2 and 3 layers ended 2000 Adam steps at "
+                   "a held-out E_rms of 96 and 112 against 60 for one)")
     split = p.add_mutually_exclusive_group()
     split.add_argument("--test-every", type=_positive_int, metavar="k", help="hold out every k-th shape (shapes "
                        "k-1, 2k-1, ...) for testing; report.json gives E_rms on them")

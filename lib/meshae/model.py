@@ -64,6 +64,7 @@ import glob
 import hashlib
 import json
 import time
+import warnings
 import zipfile
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -90,6 +91,10 @@ INITS = ("normal", "pca")
 #: Slope a of the first layer under ``init="pca"``: on features in [-0.95, 0.95], tanh(a x) = a x to a
 #: relative (0.95 a)^2 / 3, 0.3 % at a = 0.1, so the encoder starts linear.
 PCA_INIT_SLOPE = 0.1
+#: :func:`fit` warns when the decoded training shapes vary across shapes by less than this share of how much the
+#: training features do: the network decodes every shape alike (a collapsed model: 0 to 1e-7 measured, against
+#: 2e-4 after one step from the authors' start and 0.01-0.8 for models that learned).
+COLLAPSE_SPREAD = 1e-6
 #: File format tag stored in every model and checkpoint file.
 FORMAT = "meshae.Model/1"
 
@@ -689,7 +694,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
     unknown optimizer or L-BFGS with mini-batches, an unknown init or init="pca" with several layers, a
     checkpoint of other data or other settings;
-    :class:`DivergenceError` when the loss becomes non-finite (naming the step).
+    :class:`DivergenceError` when the loss becomes non-finite (naming the step). Warns (RuntimeWarning) when
+    the trained network decodes every training shape alike (:func:`decoded_spread` below
+    :data:`COLLAPSE_SPREAD`), a finite loss but a useless model.
     """
     started = time.perf_counter()
     seq = _as_sequence(data)
@@ -769,6 +776,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         timings["compile"], tick = time.perf_counter() - tick, time.perf_counter()
     timings["training"] = time.perf_counter() - tick
     model.train_codes = _codes(model, feats)
+    if steps > start:
+        _warn_if_collapsed(model.params, op, X_all, steps)
     model.train_seconds = time.perf_counter() - started
     return model
 
@@ -852,6 +861,28 @@ def _check_finite_loss(values: dict, step: int, settings: dict) -> None:
     terms = ", ".join(f"{k} {values[k]:.4g}" for k in LOSS_TERMS[1:])
     raise DivergenceError(f"training diverged at step {step} of {settings['steps']}: the loss became "
                           f"{values['total']} ({terms}){hint}", step=step)
+
+
+def decoded_spread(params: dict, op, X) -> float:
+    """How much the network's reconstructions of scaled features X (B, V, 9) vary across the B shapes, as a share
+    of how much X does: the mean over vertices and channels of the standard deviation across shapes, decoded
+    over data. 0 means every shape decodes to the same features."""
+    X = jnp.asarray(X)
+    X_hat = decode_scaled(params, op, encode_scaled(params, op, X))
+    data = float(jnp.mean(jnp.std(X, axis=0)))
+    return float(jnp.mean(jnp.std(X_hat, axis=0))) / data if data > 0 else 1.0
+
+
+def _warn_if_collapsed(params, op, X, steps: int) -> None:
+    """A trained network that decodes every training shape alike is not an error of the input (the loss is
+    finite) but is useless; say so instead of returning it silently."""
+    spread = decoded_spread(jax.tree_util.tree_map(jnp.asarray, params), op, X)
+    if spread < COLLAPSE_SPREAD:
+        warnings.warn(f"meshae.fit: after {steps} steps the network decodes every training shape to the same "
+                      f"features (their spread across shapes is {spread:.1e} of the data's): saturated tanh units or "
+                      "a signal too small to pass the layers, and no gradient left to learn from. Try a smaller "
+                      "learning_rate, the regularisers on (the z hinge of Eq. 7 bounds the codes), or fewer layers.",
+                      RuntimeWarning, stacklevel=3)
 
 
 def _finite_params(params, step: int, steps: int) -> dict:
