@@ -113,6 +113,19 @@ def test_fit_reports_the_linear_baselines_at_the_same_k(fitted, bar, tmp_path, d
     assert json.loads((out / "report.json").read_text())["baselines"]["n_components"] == 5
 
 
+def test_fit_says_and_records_a_collapsed_network(capsys, monkeypatch, tmp_path, data_dir):
+    """fit's collapse warning (forced here by a threshold no model passes) reaches stderr as one line even with
+    --quiet, and report.json keeps it."""
+    monkeypatch.setattr(mm, "COLLAPSE_SPREAD", 10.0)
+    out = tmp_path / "run"
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
+                     "--no-baselines"]) == 0
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("meshae: warning:")]
+    assert len(lines) == 1 and "decodes every training shape to the same features" in lines[0]
+    report = json.loads((out / "report.json").read_text())
+    assert len(report["warnings"]) == 1 and report["warnings"][0].startswith("meshae.fit: after 3 steps")
+
+
 def test_fit_refuses_an_existing_output_unless_forced(capsys, fitted, data_dir):
     before = (fitted / "model.npz").read_bytes()
     argv = ["fit", str(data_dir), "-K", "2", "--out", str(fitted), "--steps", "2", "--quiet"]

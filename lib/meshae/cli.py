@@ -30,6 +30,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -220,8 +221,17 @@ def cmd_fit(args) -> None:
     loaded = time.perf_counter()
     _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
                f"K={args.components}, {args.steps} {args.optimizer} steps from the {args.init} start")
-    model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                   optimizer=args.optimizer, init=args.init, progress=not args.quiet)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
+                       optimizer=args.optimizer, init=args.init, progress=not args.quiet)
+    ours = [w for w in caught if str(w.message).startswith("meshae.")]
+    for w in caught:
+        if w not in ours:   # other libraries' warnings pass through as they would have
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    fit_warnings = [str(w.message) for w in ours]
+    for text in fit_warnings:   # shown even with --quiet: the model may be useless
+        print(f"meshae: warning: {_one_line(text)}", file=sys.stderr)
     trained = time.perf_counter()
     codes = model.encode(seq.frames[train])
     error = {"train": metrics.e_rms(seq.frames[train], model.decode(codes))}
@@ -245,6 +255,8 @@ def cmd_fit(args) -> None:
     }
     if linear is not None:
         report["baselines"] = linear
+    if fit_warnings:
+        report["warnings"] = fit_warnings
     _write_atomic(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
     test_text = f", held out {error['test']:.3f}" if "test" in error else ""
     _say(args, f"fit: E_rms training {error['train']:.3f}{test_text}; wrote {out / MODEL_FILE}, {out / REPORT_FILE}"
