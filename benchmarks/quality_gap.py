@@ -1,7 +1,8 @@
 """Why the autoencoder does not beat PCA on ACAP features: the gap taken apart on a body with many poses.
 
 Run: ``.venv/bin/python benchmarks/quality_gap.py [--n-verts 800] [--n-frames 200] [--components 50]
-[--steps 2000]`` (about 6 minutes on the 2-core machine).
+[--steps 2000] [--rows all|range|layers]`` (about 6 minutes for the range rows, 9 for the layer rows, on the
+2-core machine).
 
 Not a speed benchmark: a measurement that notebook 06 (section 6) and issue 4's notes quote. data_gen's
 articulated body, every second pose for training (the paper's regime: 100 training poses, K = 50), held-out
@@ -27,16 +28,25 @@ Measured 2026-12-15 (fast sizes, 800 vertices, 100 / 100 poses, K = 50): PCA on 
   limit 0.2,  lambda 0.01, lr 1e-3                         6.56  (6.36)  0.99
   limit 0.5,  lambda 0.05, lr 1e-3                         6.09  (5.69)  0.99
 
+and more layers (``--rows layers``, the authors' start, limit and learning rate; measured 2026-12-15 22:00):
+
+  2 layers, lambda 0.5                                    96.49 (96.75)  1.00
+  3 layers, lambda 0.5                                   112.35 (114.45)  1.00
+  2 layers, lambda 0 (collapsed: fit's warning)          158.28 (161.72)  0.62
+  3 layers, lambda 0 (collapsed)                         158.28 (161.72)  0.53
+
 Read: without the squash and the locality terms the network stays at the linear solution (4.53) and finds
 nothing below it; the tied network's missing mean costs 4.41 -> 5.15 at the start; the authors' limit costs
 47.9 before training, most of which Adam removes; locality costs about 1.5 more with 99 % of each component's
-norm in its support. The best local model beats PCA on positions, never PCA on ACAP features.
+norm in its support. The best local model beats PCA on positions, never PCA on ACAP features. More layers are
+worse from the authors' start, and without the regularisers they collapse (every shape decoded alike).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from contextlib import contextmanager
 
 import numpy as np
@@ -59,6 +69,8 @@ RUNS = [
     ("lambda 0.01, lr 1e-3", 0.2, "pca", 0.01, 1e-3, None),
     ("lambda 0.05, lr 1e-3", 0.5, "pca", 0.05, 1e-3, None),
 ]
+#: (convolution layers, lambda1 = lambda2): the authors' start, limit and learning rate, more layers.
+LAYER_RUNS = [(2, 0.5), (3, 0.5), (2, 0.0), (3, 0.0)]
 
 
 @contextmanager
@@ -79,6 +91,8 @@ def main() -> None:
     parser.add_argument("--n-frames", type=int, default=200)
     parser.add_argument("--components", type=int, default=50)
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--rows", choices=("all", "range", "layers"), default="all",
+                        help="the limit / learning-rate / lambda rows, the layer rows, or both (default)")
     args = parser.parse_args()
 
     seq = data_gen.articulated(n_verts=args.n_verts, n_frames=args.n_frames, seed=0)
@@ -95,7 +109,7 @@ def main() -> None:
           f"(training poses {metrics.e_rms(seen, pca_acap.reconstruct(seen)):.2f}); "
           f"PCA on positions {metrics.e_rms(truth, pca_pos.reconstruct(truth)):.2f}")
     print(f"{'':58s}{'held-out':>9s}{'(train)':>9s}{'in support':>12s}{'s':>6s}")
-    for label, limit, init, weight, lr, steps in RUNS:
+    for label, limit, init, weight, lr, steps in RUNS if args.rows in ("all", "range") else []:
         start = time.perf_counter()
         with scaler_limit(limit):
             model = meshae.fit(seq.subset(train), n_components=K, steps=args.steps if steps is None else steps,
@@ -105,6 +119,18 @@ def main() -> None:
             training = metrics.e_rms(seen, model.reconstruct(seen))
         share = float(np.mean(sparsity.support_share(model.params["C"], lam)))
         print(f"limit {limit:<5g} {label:52s}{held_out:9.2f}{training:9.2f}{share:12.2f}"
+              f"{time.perf_counter() - start:6.0f}", flush=True)
+    for layers, weight in LAYER_RUNS if args.rows in ("all", "layers") else []:
+        start = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            model = meshae.fit(seq.subset(train), n_components=K, steps=args.steps, layers=layers, lambda1=weight,
+                               lambda2=weight, features=feats[train], distances=distances, progress=False)
+        collapsed = any("decodes every training shape" in str(w.message) for w in caught)
+        label = f"{layers} layers, authors' start, lambda {weight:g}" + (" (collapsed)" if collapsed else "")
+        held_out, training = (metrics.e_rms(f, model.reconstruct(f)) for f in (truth, seen))
+        share = float(np.mean(sparsity.support_share(model.params["C"], lam)))
+        print(f"limit 0.95  {label:52s}{held_out:9.2f}{training:9.2f}{share:12.2f}"
               f"{time.perf_counter() - start:6.0f}", flush=True)
 
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
+import warnings
 
 import numpy as np
 import pytest
@@ -170,7 +172,42 @@ def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
     io.save_sequence(mixed, other)
     run_user_error(capsys, ["fit", str(data_dir / "frame_0000.obj"), str(mixed / "frame_0000.obj"), "-K", "2",
                             "--out", out], "frame_0000.obj")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-every", "11"],
+                   "--test-every 11 holds out none of the 10 shapes")
+    run_user_error(capsys, ["fit", str(data_dir), str(data_dir / "frame_0000.obj"), "-K", "2", "--out", out],
+                   "is a folder")
     assert not (tmp_path / "o").exists()
+
+
+def test_fit_refuses_an_output_it_cannot_create_before_training(capsys, tmp_path, data_dir):
+    """An --out below a file fails at once (a fit of 10^6 steps would take hours), and leaves nothing behind."""
+    (tmp_path / "file").write_text("x")
+    started = time.perf_counter()
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "file" / "run"),
+                            "--steps", "1000000"], "cannot create the output folder")
+    assert time.perf_counter() - started < 30
+    nested = tmp_path / "a" / "b" / "run"
+    assert cli.main(["fit", str(tmp_path / "nowhere"), "-K", "2", "--out", str(nested)]) == 2
+    assert not (tmp_path / "a").exists()   # the probe folders are taken away again
+    capsys.readouterr()
+
+
+def test_a_bad_reference_mesh_is_named_by_its_file(capsys, tmp_path, bar):
+    folder = tmp_path / "flat"
+    io.save_sequence(folder, bar)
+    rest = bar.rest.copy()
+    a, b, c = bar.faces[0]
+    rest[c] = rest[a] + 0.5 * (rest[b] - rest[a])   # face 0 collinear: zero area
+    io.save_mesh(folder / "rest.obj", rest, bar.faces, overwrite=True)
+    line = run_user_error(capsys, ["fit", str(folder), "-K", "2", "--out", str(tmp_path / "o")], "zero area")
+    assert f"{folder / 'rest.obj'}: rest mesh:" in line
+
+
+def test_a_file_that_is_not_a_model_is_named(capsys, tmp_path, data_dir):
+    (tmp_path / "notmodel.npz").write_text("hello")
+    line = run_user_error(capsys, ["reconstruct", "--model", str(tmp_path / "notmodel.npz"), str(data_dir),
+                                   "--out", str(tmp_path / "r")], "not a meshae model file")
+    assert "pickle" not in line
 
 
 # --- reconstruct ----------------------------------------------------------------------------------------------
@@ -253,6 +290,33 @@ def test_synthesize_user_errors(capsys, fitted, tmp_path):
     model.save(lonely / "model.npz")
     run_user_error(capsys, ["synthesize", "--model", str(lonely / "model.npz"), "--weights", "1=1",
                             "--out", str(tmp_path / "t.obj")], "codes.npy")
+
+
+def test_synthesize_never_writes_over_its_model_or_its_own_mesh(capsys, fitted, tmp_path):
+    """The render must be .png (so never the mesh); an output that is the model file (here through a link) is
+    refused even with --force; a weight that takes the code out of float32's range is one clear line, not a cast
+    warning and a NaN error."""
+    copy = tmp_path / "m"
+    copy.mkdir()
+    for name in ("model.npz", "codes.npy"):
+        if (fitted / name).exists():
+            (copy / name).write_bytes((fitted / name).read_bytes())
+    model_bytes = (copy / "model.npz").read_bytes()
+    base = ["synthesize", "--model", str(copy / "model.npz"), "--weights", "1=1"]
+    run_user_error(capsys, base + ["--out", str(tmp_path / "s.obj"), "--png", str(tmp_path / "s.obj")],
+                   "name it .png")
+    run_user_error(capsys, base + ["--out", str(copy / "model.npz"), "--force"], ".obj, .ply or .off")
+    (copy / "shape.obj").symlink_to(copy / "model.npz")
+    run_user_error(capsys, base + ["--out", str(copy / "shape.obj"), "--force"], "is the model file")
+    (copy / "shape.png").symlink_to(copy / "model.npz")
+    run_user_error(capsys, ["synthesize", "--model", str(copy), "--weights", "1=1", "--out", str(tmp_path / "t.obj"),
+                            "--png", str(copy / "shape.png"), "--force"], "is the model file")
+    run_user_error(capsys, base + ["--out", str(tmp_path / "s.obj"), "--png", str(tmp_path / "s.jpg")], "name it .png")
+    assert (copy / "model.npz").read_bytes() == model_bytes and not (tmp_path / "s.obj").exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_user_error(capsys, ["synthesize", "--model", str(copy / "model.npz"), "--weights", "1=1e308",
+                                "--out", str(tmp_path / "s.obj")], "beyond what the network can decode")
 
 
 def test_components_rerenders_the_gallery(fitted, tmp_path, capsys):

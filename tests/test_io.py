@@ -1,5 +1,6 @@
 """meshae.io: sequences of OBJ/PLY/OFF files in and out, bit for bit, with clear errors."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -264,8 +265,41 @@ def test_a_directory_named_like_a_mesh_is_not_read(tmp_path):
     _two_frames(tmp_path)
     (tmp_path / "0002.obj").mkdir()
     assert mio.load_sequence(tmp_path).n_frames == 2
-    with pytest.raises(MeshError, match=r"0002\.obj: cannot read"):
+    with pytest.raises(MeshError, match=r"0002\.obj is a folder"):
         mio.load_sequence([tmp_path / "0000.obj", tmp_path / "0002.obj"])
+
+
+def test_byte_order_mark_crlf_and_trailing_comments_read_as_plain_obj(tmp_path):
+    """A file as Windows editors save it (a UTF-8 byte-order mark, CRLF) with "# ..." after the numbers reads
+    exactly as the plain file (the mark would otherwise hide the first vertex line)."""
+    seq = _two_frames(tmp_path)
+    text = (tmp_path / "0001.obj").read_text()
+    lines = [line + " # moved" if line.startswith("v ") else line for line in text.splitlines()]
+    (tmp_path / "0001.obj").write_bytes(b"\xef\xbb\xbf" + "\r\n".join(lines).encode() + b"\r\n")
+    loaded = mio.load_sequence(tmp_path)
+    np.testing.assert_array_equal(loaded.frames, seq.frames)
+    (tmp_path / "0000.obj").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "0000.obj").read_bytes())   # the reference
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames, seq.frames)
+
+
+@pytest.mark.parametrize("line, problem", [("v 1 0", r"vertex 1 \('v 1 0'\) has 2 coordinates"),
+                                           ("v 1 abc 0", r"vertex 1 \('v 1 abc 0'\) is not three numbers"),
+                                           ("v 1,5 0,2 0", r"vertex 1 \('v 1,5 0,2 0'\) is not three numbers")])
+@pytest.mark.parametrize("which", ["0000.obj", "0001.obj"])   # the reference file and a later frame
+def test_a_bad_vertex_line_is_named(tmp_path, line, problem, which):
+    _two_frames(tmp_path)
+    text = (tmp_path / which).read_text().splitlines()
+    second = [i for i, t in enumerate(text) if t.startswith("v ")][1]
+    text[second] = line
+    (tmp_path / which).write_text("\n".join(text) + "\n")
+    with pytest.raises(MeshError, match=re.escape(which) + ": " + problem):
+        mio.load_sequence(tmp_path)
+
+
+def test_a_folder_in_a_list_of_files_is_named(tmp_path):
+    _two_frames(tmp_path)
+    with pytest.raises(MeshError, match="is a folder; give one folder, or a list of mesh files"):
+        mio.load_sequence([tmp_path / "0000.obj", tmp_path])
 
 
 def test_bad_parts_file_is_refused(tmp_path):

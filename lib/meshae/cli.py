@@ -198,7 +198,7 @@ def _weights(text: str) -> dict:
 
 def cmd_fit(args) -> None:
     """``meshae fit``: load, (align), split, train, and write model, codes, report and component gallery."""
-    from . import io, metrics
+    from . import acap, io, metrics
     from . import model as mm
 
     if args.init == "pca" and args.layers != 1:
@@ -206,10 +206,17 @@ def cmd_fit(args) -> None:
     out = _check_fresh(args.out, args.force)
     started = time.perf_counter()
     seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
+    try:   # the rest mesh's faces and vertices, checked now and named by file, not later as "rest mesh"
+        acap.check_rest_mesh(seq.rest, seq.faces)
+    except MeshError as err:
+        raise MeshError(f"{io.rest_file(_data_arg(args.data), rest=args.reference)}: {err}") from None
     if args.align:
         seq = type(seq)(seq.name, seq.faces, seq.rest, align(seq.frames, seq.rest), seq.parts)
     n = seq.n_frames
     if args.test_every:
+        if args.test_every > n:
+            raise UsageError(f"--test-every {args.test_every} holds out none of the {n} shapes (it holds out shapes "
+                             f"{args.test_every - 1}, {2 * args.test_every - 1}, ...)")
         test = np.arange(args.test_every - 1, n, args.test_every, dtype=np.int64)
         train = np.setdiff1d(np.arange(n), test)
     elif args.train_every:
@@ -313,12 +320,17 @@ def cmd_synthesize(args) -> None:
     """``meshae synthesize``: Eq. 9 with the given weights around the reference mesh, written as a mesh."""
     from . import synthesis
 
-    model = _load_model(args.model)
     targets = [args.out] + ([args.png] if args.png else [])
     _check_extension(args.out)
+    if args.png and args.png.suffix.lower() != ".png":   # so also never the --out mesh
+        raise UsageError(f"--png {args.png}: the render is a PNG image; name it .png")
+    model_file = args.model / MODEL_FILE if args.model.is_dir() else args.model
     for t in targets:
+        if os.path.realpath(t) == os.path.realpath(model_file):
+            raise FileExistsError(f"{t} is the model file; write the shape elsewhere")
         if t.exists() and not args.force:
             raise FileExistsError(f"{t} exists; pass --force to replace it")
+    model = _load_model(args.model)
     codes = _load_codes(model, args.model)
     shape = synthesis.synthesize(model, args.weights, codes=codes, reference=_reference_code(model))
     _write_mesh(args.out, shape.positions, model.faces)
@@ -471,6 +483,8 @@ def _input_files(data) -> list[Path]:
         if not matches:
             raise MeshError(f"{d}: no files match this pattern")
         for p in matches:
+            if p.is_dir():
+                raise MeshError(f"{p} is a folder; give one folder, or mesh files and globs only")
             if not p.is_file():
                 raise MeshError(f"{p}: no such file")
         out += matches
@@ -478,11 +492,25 @@ def _input_files(data) -> list[Path]:
 
 
 def _check_fresh(folder: Path, force: bool) -> Path:
-    """Refuse an output folder that holds anything (unless ``force``); it is created when the first file is."""
+    """Refuse an output folder that holds anything (unless ``force``) or that cannot be made (a file in its
+    path, no permission), before the inputs are read or a model trained; it is created when the first file is,
+    so a run that fails leaves no folder behind."""
     if folder.exists() and not folder.is_dir():
         raise FileExistsError(f"{folder} exists and is not a folder")
     if folder.is_dir() and any(folder.iterdir()) and not force:
         raise FileExistsError(f"{folder} exists and is not empty; pass --force to replace what is in it")
+    missing = [p for p in [folder, *folder.parents] if not p.exists()]
+    try:   # make the missing folders and take them away again: the one sure test that they can be made
+        for p in reversed(missing):
+            p.mkdir()
+    except OSError as err:
+        raise OSError(f"{folder}: cannot create the output folder ({err.strerror or err})") from None
+    finally:
+        for p in missing:
+            if p.is_dir():
+                p.rmdir()
+    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"{folder}: cannot write into the output folder")
     return folder
 
 

@@ -110,6 +110,12 @@ def load_sequence(path_or_paths, rest=None) -> MeshSequence:
     return MeshSequence(name=name, faces=ref_faces, rest=ref_verts, frames=frames, parts=parts)
 
 
+def rest_file(path_or_paths, rest=None) -> Path:
+    """The file :func:`load_sequence` takes the rest shape from, for the same arguments (to name it in errors)."""
+    frame_paths, rest_path, _, _ = _resolve_inputs(path_or_paths, rest)
+    return rest_path if rest_path is not None else frame_paths[0]
+
+
 def _resolve_inputs(path_or_paths, rest):
     """(frame paths, rest path or None meaning frame 0, parts path or None, name)."""
     rest_file = parts_path = None
@@ -117,6 +123,9 @@ def _resolve_inputs(path_or_paths, rest):
         frame_paths = [Path(p) for p in path_or_paths]
         if not frame_paths:
             raise MeshError("load_sequence: the list of files is empty")
+        folders = [p for p in frame_paths if p.is_dir()]
+        if folders:
+            raise MeshError(f"{folders[0]} is a folder; give one folder, or a list of mesh files")
         name = _common_stem(frame_paths)
     elif os.path.isdir(path_or_paths):
         folder = Path(path_or_paths)
@@ -133,8 +142,9 @@ def _resolve_inputs(path_or_paths, rest):
         if rest_files:
             rest_file = rest_files[0]
             if rest is not None and not (isinstance(rest, (str, os.PathLike)) and _same_file(rest, rest_file)):
-                raise MeshError(f"{folder}: the folder has its own rest shape {rest_file.name}, and rest={rest!r} "
-                                "differs; pass the frame files as a list or glob to choose another")
+                raise MeshError(f"{folder}: the folder has its own rest shape {rest_file.name}, and the rest shape "
+                                f"asked for ({rest}) differs; pass the frame files as a list or glob to choose "
+                                "another")
         if (folder / PARTS_FILE).exists():
             parts_path = folder / PARTS_FILE
         name = folder.resolve().name
@@ -215,13 +225,13 @@ def _read_mesh(path: Path, reference=None):
         raise MeshError(f"{path}: cannot read the file ({err.strerror or err})") from err
     key = expected = None
     if ext == ".obj":
-        v_text, key, expected = _plain_obj(path, data)
+        v_text, key, expected, obj_verts = _plain_obj(path, data)
         if v_text and not key:
             raise MeshError(f"{path}: {expected[0]} vertices but no faces (a point cloud, not a mesh)")
         if reference is not None and key == reference[2]:
-            verts = _trimesh_vertices(path, v_text)
-            _check_counts(path, verts, reference[1], expected)
-            return _check_finite(path, verts), reference[1], key
+            if not len(obj_verts):
+                raise MeshError(f"{path}: no vertices (an empty file, or no OBJ mesh data)")
+            return _check_finite(path, obj_verts), reference[1], key
         data = v_text + key
     elif ext == ".off":
         expected = _off_counts(path, data)
@@ -235,6 +245,8 @@ def _read_mesh(path: Path, reference=None):
     if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
         raise MeshError(f"{path}: no triangles (a point cloud, or faces that cannot be triangulated)")
     _check_counts(path, verts, faces, expected)
+    if ext == ".obj":   # the same parse as every later frame with these faces (the fast path above)
+        verts = obj_verts
     if faces.min() < 0 or faces.max() >= verts.shape[0]:
         raise MeshError(f"{path}: face indices must lie in [0, {verts.shape[0]}), got "
                         f"[{faces.min()}, {faces.max()}]")
@@ -248,14 +260,6 @@ def _trimesh_load(path: Path, data: bytes, ext: str, **kwargs):
         raise MeshError(f"{path}: cannot read as {ext[1:].upper()} ({type(err).__name__}: {err})") from err
 
 
-def _trimesh_vertices(path: Path, v_text: bytes) -> np.ndarray:
-    """The vertices of an OBJ's ``v`` lines (trimesh gives a point cloud for a file without faces)."""
-    if not v_text:
-        raise MeshError(f"{path}: no vertices (an empty file, or no OBJ mesh data)")
-    cloud = _trimesh_load(path, v_text, ".obj")
-    return np.asarray(getattr(cloud, "vertices", np.empty((0, 3))), dtype=np.float64)
-
-
 def _check_counts(path: Path, verts: np.ndarray, faces: np.ndarray, expected):
     """Compare what trimesh read with the counts in the file: (n_verts, n_triangles, exact) or None."""
     if expected is None:
@@ -265,8 +269,10 @@ def _check_counts(path: Path, verts: np.ndarray, faces: np.ndarray, expected):
         raise MeshError(f"{path}: the file has {n_verts} vertices but trimesh read {verts.shape[0]}; "
                         "refusing a mesh whose vertex order may not be the file's")
     if (faces.shape[0] != n_tris) if exact else (faces.shape[0] < n_tris):
+        hint = ("; or the header's vertex and face counts do not match the lines that follow them"
+                if path.suffix.lower() in (".off", ".ply") else "")
         raise MeshError(f"{path}: the file's faces make {n_tris} triangles but trimesh read {faces.shape[0]} "
-                        "(a face with fewer than 3 vertices?)")
+                        f"(a face with fewer than 3 vertices?{hint})")
 
 
 def _check_finite(path: Path, verts: np.ndarray) -> np.ndarray:
@@ -284,11 +290,14 @@ def _plain_obj(path: Path, data: bytes):
     carry texture/normal indices (``f 1/1/1 ...``), and splits a file with several
     materials or objects into copies of the vertices; given only ``v`` and plain ``f``
     lines it keeps exactly the file's vertices in their order.
-    Returns (v bytes, f bytes, (n_verts, n_triangles, exact=True)).
+    Returns (v bytes, f bytes, (n_verts, n_triangles, exact=True), the (V, 3) vertices of the ``v`` lines).
     """
-    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\\\n", "")
-    lines = re.findall(r"^[ \t]*([vf])[ \t]+([^\n]*)", text, flags=re.MULTILINE)
+    # utf-8-sig: editors on Windows start files with a byte-order mark, which would hide the first line
+    text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\\\n", "")
+    lines = [(kind, rest.split("#", 1)[0]) for kind, rest in   # a trailing "# comment" is not data
+             re.findall(r"^[ \t]*([vf])[ \t]+([^\n]*)", text, flags=re.MULTILINE)]
     v_rests = [rest for kind, rest in lines if kind == "v"]
+    verts = _obj_vertices(path, v_rests)
     if any(kind == "f" and "-" in rest for kind, rest in lines):
         lines = _absolute_obj_indices(lines)
     f_text = re.sub(r"/\S*", "", "\n".join(rest for kind, rest in lines if kind == "f"))
@@ -309,7 +318,28 @@ def _plain_obj(path: Path, data: bytes):
                         f"{len(v_rests)} vertices (OBJ indices run from 1)")
     v_text = ("v " + "\nv ".join(v_rests) + "\n") if v_rests else ""
     f_text = ("f " + f_text.replace("\n", "\nf ") + "\n") if f_text else ""
-    return v_text.encode(), f_text.encode(), (len(v_rests), int((sizes - 2).sum()), True)
+    return v_text.encode(), f_text.encode(), (len(v_rests), int((sizes - 2).sum()), True), verts
+
+
+def _obj_vertices(path: Path, v_rests) -> np.ndarray:
+    """The (V, 3) float64 positions of an OBJ's ``v`` lines, each of which must start with three numbers (x y z;
+    an optional w or colour after them is ignored, as trimesh does); the error names the first bad line."""
+    if not v_rests:
+        return np.empty((0, 3))
+    sizes = _tokens_per_line("\n".join(v_rests), len(v_rests))
+    short = np.flatnonzero(sizes < 3)
+    if short.size:
+        i = int(short[0])
+        raise MeshError(f"{path}: vertex {i} ('v {v_rests[i].strip()}') has {int(sizes[i])} coordinates; a vertex "
+                        "needs 3")
+    try:
+        return np.array([rest.split()[:3] for rest in v_rests], dtype=np.float64)
+    except ValueError:
+        for i, rest in enumerate(v_rests):   # only on the error path: find the first line that does not parse
+            try:
+                np.array(rest.split()[:3], dtype=np.float64)
+            except ValueError:
+                raise MeshError(f"{path}: vertex {i} ('v {rest.strip()}') is not three numbers") from None
 
 
 def _tokens_per_line(text: str, n_lines: int) -> np.ndarray:

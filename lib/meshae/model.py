@@ -510,6 +510,10 @@ def _read_npz(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: no such model file")
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head != b"PK\x03\x04":   # an .npz is a zip archive
+        raise MeshError(f"{path}: not a meshae model file (a model is an .npz archive, this file is not one)")
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}

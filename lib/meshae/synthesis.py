@@ -43,7 +43,8 @@ def synthesis_code(comps, weights: dict) -> np.ndarray:
     """z_s (K,) of Eq. 9 from components (a list of :class:`meshae.analysis.Component`, any order).
 
     ``weights``: {latent index i: w_s,i}; dimensions not named stay at the reference's Z_r. Raises ValueError
-    for an index that is not one of the components, a non-finite weight, or components of different references.
+    for an index that is not one of the components, a non-finite weight or one so large that z_s leaves float32's
+    range, or components of different references.
     """
     if not comps:
         raise ValueError("synthesis needs the model's components (an empty list was given)")
@@ -56,6 +57,11 @@ def synthesis_code(comps, weights: dict) -> np.ndarray:
     for i, w in weights.items():
         h = by_index[i].latent[i]
         z[i] = z_r[i] + (h - z_r[i]) * w
+    big = np.flatnonzero(~(np.abs(z) <= np.finfo(np.float32).max))   # the network computes in float32
+    if big.size:
+        i = int(big[0])
+        raise ValueError(f"the weight of component {i} ({weights.get(i)!r}) moves its code to {z[i]:.3g}, beyond "
+                         "what the network can decode (float32); use a smaller weight")
     return z
 
 
