@@ -211,7 +211,8 @@ def test_nan_coordinate_is_refused(tmp_path):
 @pytest.mark.parametrize("bad_face, problem", [("f 1 2 13", "refers to vertex 13"),
                                                ("f 0 1 2", "refers to vertex 0"),
                                                ("f 1 2", "has 2 vertices"),
-                                               ("f 1 2 x", "not an integer")])
+                                               ("f 1 2 x", "not an integer"),
+                                               ("f 1 2 99999999999999999999", "too large to be one of")])
 def test_bad_obj_faces_are_refused(tmp_path, bad_face, problem):
     _two_frames(tmp_path)
     path = tmp_path / "0001.obj"
@@ -279,6 +280,8 @@ def test_byte_order_mark_crlf_and_trailing_comments_read_as_plain_obj(tmp_path):
     loaded = mio.load_sequence(tmp_path)
     np.testing.assert_array_equal(loaded.frames, seq.frames)
     (tmp_path / "0000.obj").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "0000.obj").read_bytes())   # the reference
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames, seq.frames)
+    (tmp_path / "0001.obj").write_bytes("\r".join(lines).encode() + b"\r")   # classic Mac OS line ends
     np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames, seq.frames)
 
 

@@ -293,7 +293,8 @@ def _plain_obj(path: Path, data: bytes):
     Returns (v bytes, f bytes, (n_verts, n_triangles, exact=True), the (V, 3) vertices of the ``v`` lines).
     """
     # utf-8-sig: editors on Windows start files with a byte-order mark, which would hide the first line
-    text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\\\n", "")
+    # and CR alone ends lines in files from classic Mac OS tools
+    text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n").replace("\\\n", "")
     lines = [(kind, rest.split("#", 1)[0]) for kind, rest in   # a trailing "# comment" is not data
              re.findall(r"^[ \t]*([vf])[ \t]+([^\n]*)", text, flags=re.MULTILINE)]
     v_rests = [rest for kind, rest in lines if kind == "v"]
@@ -309,8 +310,11 @@ def _plain_obj(path: Path, data: bytes):
     indices = np.array(f_text.split(), dtype=object)
     try:
         indices = indices.astype(np.int64)
-    except (ValueError, OverflowError) as err:
+    except ValueError as err:
         raise MeshError(f"{path}: a face has a vertex index that is not an integer ({err})") from err
+    except OverflowError:
+        raise MeshError(f"{path}: a face has a vertex index too large to be one of the file's "
+                        f"{len(v_rests)} vertices") from None
     bad = np.flatnonzero((indices < 1) | (indices > len(v_rests)))
     if bad.size:
         face = int(np.searchsorted(np.cumsum(sizes), bad[0], side="right"))
