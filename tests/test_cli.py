@@ -245,6 +245,8 @@ def test_reconstruct_user_errors(capsys, fitted, data_dir, tmp_path):
                             str(tmp_path / "r")], "another mesh")
     run_user_error(capsys, ["reconstruct", "--model", str(fitted / "model.npz"), str(data_dir), "--out",
                             str(data_dir), "--force"], "is an input file")
+    run_user_error(capsys, ["reconstruct", "--model", str(fitted / "model.npz"), str(data_dir), str(data_dir),
+                            "--out", str(tmp_path / "r")], "is a folder")
     run_user_error(capsys, ["reconstruct", "--model", str(tmp_path / "none.npz"), str(data_dir), "--out",
                             str(tmp_path / "r")], "no such model file")
     (tmp_path / "r2").mkdir()

@@ -126,6 +126,9 @@ def test_folder_rest_file_conflicts_with_another_rest(tmp_path):
     np.testing.assert_array_equal(mio.load_sequence(tmp_path, rest=tmp_path / "rest.obj").rest, seq.rest)
     with pytest.raises(MeshError, match="rest.obj"):
         mio.load_sequence(tmp_path, rest=0)
+    other = tmp_path / "frame_0001.obj"
+    with pytest.raises(MeshError, match=re.escape(f"the rest shape asked for ({other}) differs")):
+        mio.load_sequence(tmp_path, rest=other)   # a plain path in the message, not PosixPath(...)
 
 
 def test_obj_with_texture_and_normal_indices_keeps_the_v_lines(tmp_path):
