@@ -53,7 +53,9 @@ from . import assignments as asg
 
 DEFAULT_TIMEOUT = 60.0
 SETUP_TIMEOUT = 120.0
-#: ``ast.parse`` is not thread-safe in CPython 3.11 (gh-106905): notebooks graded in parallel parse one at a time.
+#: ``ast.parse`` is not thread-safe in CPython 3.11 (gh-106905): notebooks graded in parallel parse one at a time,
+#: and every parse of this module (``ast.parse``, ``ast.literal_eval``) holds this lock. One outside it failed a
+#: CI run with "AST constructor recursion depth mismatch" (2026-12-15).
 _PARSE_LOCK = threading.Lock()
 
 
@@ -249,7 +251,9 @@ def _run_in_kernel(k: _Kernel, blocks, found, registry, timeout) -> list[dict]:
                             "message": f"the checks could not run: {content.get('ename', '')} {why}".strip(),
                             "checks": []})
             continue
-        report = json.loads(ast.literal_eval(expr["data"]["text/plain"]))
+        with _PARSE_LOCK:   # literal_eval parses too: inside the lock, or a parse in another thread can fail
+            text = ast.literal_eval(expr["data"]["text/plain"])
+        report = json.loads(text)
         report["seconds"] = round(time.perf_counter() - t0, 2)
         results.append(report)
     return results
