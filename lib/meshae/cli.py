@@ -324,9 +324,8 @@ def cmd_synthesize(args) -> None:
     _check_extension(args.out)
     if args.png and args.png.suffix.lower() != ".png":   # so also never the --out mesh
         raise UsageError(f"--png {args.png}: the render is a PNG image; name it .png")
-    model_file = args.model / MODEL_FILE if args.model.is_dir() else args.model
     for t in targets:
-        if os.path.realpath(t) == os.path.realpath(model_file):
+        if os.path.realpath(t) == os.path.realpath(_model_file(args.model)):
             raise FileExistsError(f"{t} is the model file; write the shape elsewhere")
         if t.exists() and not args.force:
             raise FileExistsError(f"{t} exists; pass --force to replace it")
@@ -428,11 +427,14 @@ def _npy_bytes(array) -> bytes:
     return buffer.getvalue()
 
 
+def _model_file(path: Path) -> Path:
+    """--model names the file or the fit folder holding it."""
+    return path / MODEL_FILE if path.is_dir() else path
+
+
 def _load_model(path: Path):
     from . import model as mm
-    if path.is_dir():
-        path = path / MODEL_FILE
-    return mm.Model.load(path)
+    return mm.Model.load(_model_file(path))
 
 
 def _load_codes(model, model_path: Path) -> np.ndarray:
