@@ -302,6 +302,28 @@ def test_a_bad_vertex_line_is_named(tmp_path, line, problem, which):
         mio.load_sequence(tmp_path)
 
 
+def test_a_broken_link_among_the_frames_is_named_not_skipped(tmp_path):
+    _two_frames(tmp_path)
+    (tmp_path / "0002.obj").symlink_to(tmp_path / "gone.obj")
+    (tmp_path / ".0003.obj").symlink_to(tmp_path / "gone.obj")   # hidden: ignored like any hidden file
+    for source in (tmp_path, str(tmp_path / "*.obj")):
+        with pytest.raises(MeshError, match=r"0002\.obj: a link to .*gone\.obj, which does not exist"):
+            mio.load_sequence(source)
+    (tmp_path / "gone.obj").write_bytes((tmp_path / "0001.obj").read_bytes())
+    assert mio.load_sequence(tmp_path).n_frames == 4     # the link's target is back: 0000, 0001, 0002, gone
+
+
+def test_a_frame_collapsed_to_a_point_is_named(tmp_path):
+    seq = _two_frames(tmp_path)
+    _write_obj(tmp_path / "0001.obj", np.zeros_like(seq.frames[1]), seq.faces)
+    with pytest.raises(MeshError, match=r"0001\.obj: every vertex is at the same point \[0\.0, 0\.0, 0\.0\]"):
+        mio.load_sequence(tmp_path)
+    far = np.full_like(seq.frames[1], 1e6)
+    far[3] += 1e-3        # 1e-9 of the coordinates' size: tiny but a shape, not rounding
+    _write_obj(tmp_path / "0001.obj", far, seq.faces)
+    assert mio.load_sequence(tmp_path).n_frames == 2
+
+
 def test_a_folder_in_a_list_of_files_is_named(tmp_path):
     _two_frames(tmp_path)
     with pytest.raises(MeshError, match="is a folder; give one folder, or a list of mesh files"):

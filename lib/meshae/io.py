@@ -37,6 +37,7 @@ import numpy as np
 import trimesh
 
 from .errors import MeshError
+from .mesh import collapsed_to_a_point
 from .sequence import MeshSequence
 
 #: File extensions :func:`load_sequence` reads (compared case-insensitively).
@@ -131,6 +132,8 @@ def _resolve_inputs(path_or_paths, rest):
         folder = Path(path_or_paths)
         files = [p for p in folder.iterdir()
                  if p.suffix.lower() in MESH_EXTENSIONS and not p.name.startswith(".") and p.is_file()]
+        _refuse_broken_links(p for p in folder.iterdir() if p.suffix.lower() in MESH_EXTENSIONS
+                             and not p.name.startswith("."))
         rest_files = [p for p in files if p.stem.lower() == REST_STEM]
         if len(rest_files) > 1:
             raise MeshError(f"{folder}: several rest files ({', '.join(sorted(p.name for p in rest_files))}); "
@@ -150,6 +153,7 @@ def _resolve_inputs(path_or_paths, rest):
         name = folder.resolve().name
     elif _glob.has_magic(str(path_or_paths)):
         matches = [Path(p) for p in _glob.glob(str(path_or_paths))]
+        _refuse_broken_links(matches)
         frame_paths = sorted((p for p in matches if p.is_file()), key=_natural_key)
         if not frame_paths:
             raise MeshError(f"{path_or_paths}: no files match this pattern")
@@ -174,6 +178,14 @@ def _resolve_inputs(path_or_paths, rest):
             raise MeshError(f"{rest}: rest file does not exist")
         return frame_paths, rest, parts_path, name
     raise MeshError(f"load_sequence: rest must be None, an int index or a path, got {type(rest).__name__}")
+
+
+def _refuse_broken_links(paths):
+    """A frame whose file is a link to nothing would otherwise drop out of the sequence without a word."""
+    for path in paths:
+        if path.is_symlink() and not path.exists():
+            raise MeshError(f"{path}: a link to {os.readlink(path)}, which does not exist (restore its target "
+                            "or remove the link)")
 
 
 def natural_order(paths) -> list[Path]:
@@ -280,6 +292,9 @@ def _check_finite(path: Path, verts: np.ndarray) -> np.ndarray:
     if bad.size:
         raise MeshError(f"{path}: non-finite coordinates at vertices {bad[:5].tolist()}"
                         + (f" and {bad.size - 5} more" if bad.size > 5 else ""))
+    if collapsed_to_a_point(verts):
+        raise MeshError(f"{path}: every vertex is at the same point {verts[0].tolist()} (an exporter that wrote "
+                        "an empty frame?); such a frame has no deformation gradient to analyse")
     return verts
 
 
