@@ -226,6 +226,39 @@ def test_acap_stands_alone():
         assert local in allowed or local.startswith("_acap"), f"acap imports {mod}"
 
 
+# Infrastructure of the course and the command line, not a piece of the method: no notebook teaches it.
+NOT_TAUGHT = {"__init__", "__main__", "errors", "config", "selfcheck", "checks", "assignments", "grade", "cli"}
+TAUGHT = re.compile(r"Taught in notebooks? (\d\d(?:, \d\d)*) \(")
+
+
+def _taught_in(path: Path) -> list[str]:
+    found = TAUGHT.search(ast.get_docstring(ast.parse(path.read_text())) or "")
+    return found.group(1).split(", ") if found else []
+
+
+@pytest.mark.parametrize("path", sorted(p for p in LIB.glob("*.py") if p.stem not in NOT_TAUGHT), ids=lambda p: p.name)
+def test_every_library_module_names_the_notebook_that_teaches_it(path):
+    """d2l's rule: each exported piece traces to its notebook. The docstring names it, the notebook exists, and it
+    uses the module (a private module counts as used where the public module that imports it is taught)."""
+    numbers = _taught_in(path)
+    assert numbers, f"{path.name}: its docstring has no 'Taught in notebook NN (...)' line"
+    by_number = {p.name[:2]: p for p in NOTEBOOKS}
+    users = [q.stem for q in LIB.glob("*.py") if path.stem in {_local(m) for m in _imports(q)}]
+    meshae = importlib.import_module("meshae")   # the module itself, or what meshae re-exports from it
+    exported = [name for name in meshae.__all__
+                if getattr(getattr(meshae, name), "__module__", "") == f"meshae.{path.stem}"]
+    handles = "(" + "|".join([rf"{path.stem}\.\w", rf"import .*\b{path.stem}"] + exported) + ")"
+    for n in numbers:
+        assert n in by_number, f"{path.name}: notebook {n} does not exist"
+        if path.stem.startswith("_"):
+            assert any(n in _taught_in(LIB / f"{u}.py") for u in users if not u.startswith("_")), \
+                f"{path.name}: no public module that imports it is taught in notebook {n}"
+        else:
+            assert re.search(rf"\b{handles}\b", _code(by_number[n])), \
+                f"{path.name}: notebook {n} never uses meshae.{path.stem}"
+        assert by_number[n].name in path.read_text(), f"{path.name}: name notebook {n}'s file, for the reader"
+
+
 # --- 3. the two commands ---------------------------------------------------------------------------
 
 def test_make_test_runs_ruff_units_and_notebooks_in_fast_mode():

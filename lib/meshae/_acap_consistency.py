@@ -23,6 +23,8 @@ with the root's representative held fixed:
    are tried around defects, then single sweeps again, until nothing changes;
 3. :func:`consistent_rotation_vectors` refines two starts (the parent propagation and one toward the mean of
    the already-assigned neighbours) and keeps, per frame, the one with the lower E.
+
+Taught in notebook 02 (``02_axis_angle_consistency.ipynb``).
 """
 
 from __future__ import annotations

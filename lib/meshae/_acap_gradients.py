@@ -3,6 +3,8 @@
 Private module; the public names are re-exported by :mod:`meshae.acap`. Everything that depends only on
 the rest mesh (edge weights, the 3x3 normal matrices A_i and their inverses, the sparse operators that
 assemble B_i) is built once in :func:`rest_geometry` and shared by every frame.
+
+Taught in notebook 01 (``01_deformation_gradient.ipynb``).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 Private module; the public names are re-exported by :mod:`meshae.acap`.
 Everything is vectorised over arbitrary leading batch dimensions (frames, vertices).
+
+Taught in notebooks 01, 02 (``01_deformation_gradient.ipynb``, ``02_axis_angle_consistency.ipynb``).
 """
 
 from __future__ import annotations

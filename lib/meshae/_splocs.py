@@ -16,6 +16,8 @@ Objective (in the scaled units of the data, see :func:`splocs`)::
 W_mk >= 0, max_m W_mk = 1 for every component k (or max_m |W_mk| = 1 with ``nonnegative=False``).
 The 1/2 is the reference code's: its ADMM (x-update ``(W^T W + rho I) C = W^T X + rho (Z - U)``, shrink
 ``1 - Lambda / (rho ||x||)``) minimises exactly this E in C, although it prints ||X - W C||^2 + Omega.
+
+Taught in notebook 09 (``09_evaluation.ipynb``).
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ a local, edge-length weighted standard deviation of relative edge-length differe
 neighbourhood; the temporal part compares "temporal edges" joining a vertex to itself in the next frame;
 the two are combined as sqrt(STED_s^2 + c^2 STED_t^2). The default values below are our choices (see
 :func:`sted`), not verified against the paper's text.
+
+Taught in notebook 09 (``09_evaluation.ipynb``).
 """
 
 from __future__ import annotations

@@ -23,6 +23,9 @@ negative boundary weights are clamped to zero, and the cap bounds sliver weights
 The normal row (:func:`rest_geometry`) keeps T defined on planar 1-rings; it is exact for every global similarity
 and biases general affine maps where the 1-ring spans 3D by ``omega_i (g'_i - M g_i) g_i^T A_i^{-1}``
 (:func:`deformation_gradients`).
+
+Taught in notebooks 01, 02, 03 (``01_deformation_gradient.ipynb``, ``02_axis_angle_consistency.ipynb``,
+``03_features_and_reconstruction.ipynb``).
 """
 
 from __future__ import annotations

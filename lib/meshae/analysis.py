@@ -19,6 +19,8 @@ the rotation and scale/shear blocks weigh equally whatever their units.
 
 :func:`localization` compares components with ground-truth parts (the ``parts`` of a ``data_gen`` dataset).
 The numerics here never import plotting.
+
+Taught in notebook 07 (``07_component_analysis.ipynb``).
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ deformation-gradient variant that shows what breaks past 180 degrees.
 :class:`SPLOCS`: sparse localized deformation components (Neumann et al. 2013; the algorithm is in
 ``meshae._splocs``), on vertex positions (the paper's "Neumann et al.") or on ACAP features (its "SPLOCS
 with Gao et al.").
+
+Taught in notebook 09 (``09_evaluation.ipynb``).
 """
 
 from __future__ import annotations

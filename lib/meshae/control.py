@@ -16,6 +16,8 @@ solve runs in scipy through :func:`jax.pure_callback` with a :func:`jax.custom_v
 
 :func:`farthest_point_samples` picks the control vertices as the paper does: the first at random, each next one
 the vertex farthest, in geodesic distance on the surface, from those already chosen.
+
+Taught in notebook 10 (``10_control_points.ipynb``).
 """
 
 from __future__ import annotations

@@ -27,6 +27,8 @@ All functions are pure: parameters are dicts of arrays, the operator is a
 NamedTuple of arrays (a pytree, so it can be passed into ``jax.jit``).
 Forward-mode differentiation (``jax.jvp``) of :func:`neighbour_mean` is not
 supported (a ``custom_vjp`` limitation); reverse mode works to any order.
+
+Taught in notebook 04 (``04_mesh_convolution.ipynb``).
 """
 
 from __future__ import annotations

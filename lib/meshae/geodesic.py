@@ -29,6 +29,8 @@ the Lambda matrix made from them), so :data:`MAX_VERTS` = 40,000 keeps them with
 up front rather than failing half-way. Time grows like V^2 (V solves of cost ~V):
 0.8 s at 2.2k and 3.7 s at 4.6k vertices here, so tens of minutes near the limit
 (extrapolated, not measured).
+
+Taught in notebook 05 (``05_sparsity_weights.ipynb``).
 """
 
 from __future__ import annotations

@@ -21,6 +21,8 @@ Folder convention (written by :func:`save_sequence`, read by :func:`load_sequenc
     folder/frame_0000.obj ... frame_<N-1>.obj   the frames, in natural order
     folder/rest.obj                              the rest shape (not a frame)
     folder/parts.npz                             optional: part name -> (V,) bool mask
+
+Taught in notebook 00 (``00_datasets.ipynb``).
 """
 
 from __future__ import annotations

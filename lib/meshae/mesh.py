@@ -3,6 +3,8 @@
 Everything here depends only on the face list, so it is computed once per
 dataset and shared by every frame. Vectorised with numpy/scipy sparse matrices;
 no Python loop over vertices.
+
+Taught in notebooks 00, 01 (``00_datasets.ipynb``, ``01_deformation_gradient.ipynb``).
 """
 
 from __future__ import annotations

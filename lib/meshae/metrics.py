@@ -2,6 +2,8 @@
 
 :func:`e_rms` is the paper's E_rms; :func:`sted` is STED (Vasa and Skala 2011), implemented in
 ``meshae._sted`` with its parameters documented there.
+
+Taught in notebook 09 (``09_evaluation.ipynb``).
 """
 
 from __future__ import annotations

@@ -56,6 +56,8 @@ Departures from the authors' released code (none changes the model or the loss):
   36.8 against 42.7, and 10.6 against 60.4 on an 800-vertex body with 100 training poses and K = 50 (47.9
   before training: the decoder's tanh squashes the linear solution). It is a start for Adam: L-BFGS from it
   stalled on the non-smooth Eq. 8 (bar, 2400: 62.0 after 2000 iterations against 4.57 from the authors' start).
+
+Taught in notebook 06 (``06_training.ipynb``).
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@ This is the container every part of meshae passes around: the generators of
 extraction, the autoencoder and the baselines take it. It lives in the library
 (``data_gen`` only re-exports it) so that the library never depends on the data
 generators.
+
+Taught in notebook 00 (``00_datasets.ipynb``).
 """
 
 from __future__ import annotations

@@ -17,6 +17,8 @@ of their (mu V, K) matrix, which is our C transposed).
 Everything is differentiable where it should be (omega in C, z_penalty in Z) and
 has no NaN gradient anywhere: the group norm at an exactly zero C_k^i returns 0
 with gradient 0 (a subgradient), not sqrt's infinite slope.
+
+Taught in notebook 05 (``05_sparsity_weights.ipynb``).
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ user gives a weight w_s,i per component i and the synthesised code is, entry by 
 decoded to features and then to positions. w = 0 gives the reference's decode, w = 1 the representative shape of
 that component; several components combine in one code (the paper's Fig. 1), and w > 1 extrapolates beyond the
 training range of that latent dimension. The numerics here never import plotting.
+
+Taught in notebook 08 (``08_synthesis.ipynb``).
 """
 
 from __future__ import annotations

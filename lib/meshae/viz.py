@@ -8,6 +8,8 @@ installed, and otherwise falls back to the static picture with one warning.
 
 Nothing here changes pyvista's global theme: each plotter gets its own theme.
 The numerical modules of meshae never import this one.
+
+Taught in notebook 00 (``00_datasets.ipynb``).
 """
 
 from __future__ import annotations
