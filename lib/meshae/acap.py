@@ -13,10 +13,11 @@ Pipeline, one public function per step so that a notebook can rebuild and compar
 7. :class:`FeatureScaler`: the paper's scaling of both feature blocks to [-0.95, 0.95].
 
 Weights (``weights=``, default ``"intrinsic_delaunay_capped"``, see :func:`edge_weights`) were chosen by
-measuring the feature roundtrip (features, then reconstruct; RMS over the bounding-box diagonal): on a
-random-points Delaunay sheet with convex-hull slivers, bent, 0.17% capped intrinsic Delaunay, 0.20% uncapped,
-0.32% uniform, 0.56% |cot|, 3.9% raw cotangent; on clean meshes (a jittered grid sheet, a twisted tube, the
-data_gen datasets) every non-negative choice is within 0.003% of the best, uniform a little worse. Negative
+measuring the feature roundtrip (features, then reconstruct; RMS over the bounding-box diagonal;
+``benchmarks/edge_weights.py``): median over five random-points Delaunay sheets with convex-hull slivers, bent,
+0.21% capped intrinsic Delaunay, 0.26% uncapped, 0.33% uniform, 0.83% |cot|, 4.0% raw cotangent (the worst
+sheet 0.50%, 0.60%, 0.52%, 1.1%, 24%); on clean meshes (a jittered grid sheet, a twisted tube, the data_gen
+datasets) every non-negative choice is within 0.003% of the best, uniform a little worse. Negative
 cotangent weights are never used raw by default: intrinsic Delaunay flips make interior weights non-negative,
 negative boundary weights are clamped to zero, and the cap bounds sliver weights.
 
