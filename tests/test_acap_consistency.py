@@ -118,6 +118,39 @@ def test_propagation_is_level_by_level_nearest_to_the_parent():
             assert depth[int(parent[i])] == d - 1 and graph[i, parent[i]]
 
 
+def test_propagation_to_the_visited_mean_is_level_by_level_nearest_to_it():
+    """Brute force for target="visited": each vertex holds the representative nearest the mean of its
+    neighbours one BFS level up (assigned before it), over k in -3..3. Large random rotations make the sum of
+    two or three neighbours land on another k than their mean."""
+    V, F = icosphere(1)
+    logs = Rotation.random(len(V), random_state=7).as_rotvec()[None]
+    w, theta, free = acap.axis_angle(logs)
+    graph = mesh.adjacency(F, len(V))
+    r = acap.propagate(w, theta, free, graph, root=5, target="visited")
+    roots, levels, _ = acap.bfs_levels(graph, 5)
+    depth = {5: 0}
+    for d, lv in enumerate(levels, start=1):
+        depth.update({int(i): d for i in lv})
+    k = np.arange(-3, 4)
+    for i in range(len(V)):
+        if i == 5:
+            continue
+        up = [j for j in graph[i].indices if depth[int(j)] < depth[i]]
+        goal = np.mean([r[0, j] for j in up], axis=0)
+        cands = w[0, i] * (theta[0, i] + 2 * np.pi * k)[:, None]
+        np.testing.assert_allclose(r[0, i], cands[np.argmin(np.linalg.norm(cands - goal, axis=1))], atol=1e-12)
+    assert not np.allclose(r, acap.propagate(w, theta, free, graph, root=5, target="parent"))
+
+
+@pytest.mark.parametrize("length, turns", [(2.0, 0), (3.3, 1), (5.0, 1), (9.0, 1), (10.0, 2), (16.0, 3)])
+def test_an_identity_takes_the_nearest_whole_number_of_turns(length, turns):
+    """Free axis: the nearest point of the spheres of radius 2 pi k, k = round(|t| / 2 pi), along t."""
+    w, theta, free = acap.axis_angle(np.zeros((1, 3)))
+    direction = np.array([0.6, -0.0, 0.8])
+    r = acap.nearest_representative(w, theta, free, length * direction[None])
+    np.testing.assert_allclose(r, 2 * np.pi * turns * direction[None], atol=1e-12)
+
+
 # ---------------------------------------------------------------- continuity through 180 degrees
 
 

@@ -120,6 +120,11 @@ def test_latent_fit_recovers_a_decoded_shape(bar, trained):
     assert fit.loss[-1] < 0.05 * fit.loss[0]
     assert metrics.e_rms(target, fit.positions) < 0.05 * metrics.e_rms(target, start)
     assert fit.code.shape == (3,)
+    # the fit is blind to where the targets are: the best translation is eliminated, the shape comes back moved
+    shift = np.array([0.3, -0.2, 0.1])
+    moved = control.fit_model(trained, ctrl, target[ctrl] + shift, prior=1e-6)
+    np.testing.assert_allclose(moved.code, fit.code, atol=1e-4 * np.abs(fit.code).max())
+    np.testing.assert_allclose(moved.positions - shift, fit.positions, atol=1e-4 * np.ptp(target, axis=0).max())
     with pytest.raises(ValueError, match="targets"):
         control.fit_model(trained, ctrl, target[ctrl][:-1])
 

@@ -84,6 +84,16 @@ def test_result_is_symmetric_normalised_with_zero_diagonal(small_sphere):
     assert off.min() > 0                                    # distinct vertices are apart
 
 
+def test_symmetrising_block_by_block_is_the_whole_matrix_at_once(monkeypatch):
+    """The in-place symmetrisation walks (_BLOCK x _BLOCK) blocks; with blocks much smaller than V (every
+    off-diagonal block pair used) the result is bitwise the one-block result, and exactly symmetric."""
+    verts, faces = sphere(2)                                # 162 vertices, one block by default
+    whole = geodesic.distances(verts, faces)
+    monkeypatch.setattr(geodesic, "_BLOCK", 7)              # 24 blocks: the last one partial
+    blocks = geodesic.distances(verts, faces)
+    assert np.array_equal(blocks, whole) and np.array_equal(blocks, blocks.T)
+
+
 def test_invariant_to_vertex_relabelling(small_sphere):
     verts, faces, d = small_sphere
     perm = np.random.default_rng(0).permutation(len(verts))      # new vertex k is old perm[k]
@@ -118,6 +128,10 @@ def test_components_are_infinitely_apart():
     np.testing.assert_allclose(d[np.ix_(a, a)] * scale_b,
                                alone_a * geodesic.from_sources(va, fa, np.arange(len(va))).max(), rtol=2e-3)
     assert np.isinf(geodesic.from_sources(verts, faces, [0])[0, b]).all()
+    # a source in the second component: distances from that vertex (its local index there), not another's
+    from_b = geodesic.from_sources(verts, faces, [len(va) + 3, len(va) + 40])
+    np.testing.assert_allclose(from_b[:, b], 2.0 * geodesic.from_sources(vb, fb, [3, 40]), rtol=1e-8)
+    assert np.isinf(from_b[:, a]).all() and (from_b[:, stray] == np.inf).all()
 
 
 def test_all_pairs_speed():

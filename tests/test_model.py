@@ -78,6 +78,9 @@ def test_split_random_is_seeded_and_a_partition():
     assert not np.array_equal(a, mm.split_random(71, 36, seed=4)[0])
     with pytest.raises(ValueError):
         mm.split_random(5, 6)
+    assert mm.split_random(5, 5)[0].tolist() == [0, 1, 2, 3, 4] and not len(mm.split_random(5, 5)[1])
+    drawn = np.concatenate([mm.split_random(6, 2, seed=s)[0] for s in range(40)])
+    assert set(drawn.tolist()) == set(range(6))                 # every frame, the last one included, can be drawn
 
 
 # --- the network and the loss ---------------------------------------------------------------------------------
@@ -280,6 +283,30 @@ def test_resume_refuses_a_checkpoint_of_other_data(bar, tmp_path):
         mm.fit(bar.subset(slice(0, 6)), n_components=3, steps=4, progress=False, resume=tmp_path)
     with pytest.raises(ValueError, match="n_components"):
         mm.fit(bar, n_components=4, steps=4, progress=False, resume=tmp_path)
+
+
+def test_fit_trains_on_the_lambdas_it_is_given(bar):
+    """Unequal weights, a hinge that bites: every recorded total is Eq. 8 with lambda1 on Omega, lambda2 on V(Z)."""
+    model = mm.fit(bar, n_components=3, steps=5, lambda1=0.3, lambda2=0.7, theta=0.01, init_std=0.3, progress=False)
+    h = model.history
+    assert (h["z_penalty"] > 0).all() and not np.allclose(h["omega"], h["z_penalty"])
+    np.testing.assert_allclose(h["total"], h["reconstruction"] + 0.3 * h["omega"] + 0.7 * h["z_penalty"], rtol=1e-6)
+
+
+def test_mini_batches_are_drawn_afresh_every_step(bar):
+    """With a learning rate too small to move the parameters, step s records the loss of its own batch: the
+    rows np.random.default_rng([seed, s]) draws, evaluated at the initial parameters."""
+    kw = dict(n_components=3, progress=False, init_std=0.3, seed=4)
+    start = mm.fit(bar, steps=0, **kw)
+    model = mm.fit(bar, steps=6, batch_size=3, learning_rate=1e-12, **kw)
+    X = jnp.asarray(scaled_features(bar))
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    lam = sparsity.support_weights(jnp.asarray(geodesic.distances(bar.rest, bar.faces)))
+    for s in range(6):
+        rows = np.random.default_rng([4, s]).choice(bar.n_frames, 3, replace=False)
+        expected = mm.loss_terms(start._jax_params(), op, lam, X[rows])["reconstruction"]
+        np.testing.assert_allclose(model.history["reconstruction"][s], float(expected), rtol=1e-5)
+    assert len(np.unique(model.history["reconstruction"])) == 6
 
 
 def test_divergence_stops_with_the_step(bar):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import data_gen
-from meshae import MeshError
+from meshae import MeshError, geodesic
 from meshae import _splocs as S
 
 
@@ -53,6 +53,16 @@ def test_project_weights_is_the_euclidean_projection():
     np.testing.assert_array_equal(S.project_weights(np.array([0.3, -2.0, 1.5, -0.2]), nonnegative=False),
                                   [0.3, -1.0, 1.0, -0.2])
     np.testing.assert_array_equal(S.project_weights(np.array([-3.0, -1.0])), [0.0, 1.0])   # 13 < 17 away
+    # and the signed set against brute force: the union over j and s = +-1 of {w_j = s, |w_i| <= 1}
+    grid = np.linspace(-1, 1, 201)
+    a, b = (g.ravel() for g in np.meshgrid(grid, grid, indexing="ij"))
+    face = np.stack([np.ones_like(a), a, b], -1)
+    pts = np.concatenate([np.roll(sign * face, j, axis=1) for j in range(3) for sign in (1.0, -1.0)])
+    for _ in range(50):
+        x = rng.normal(0.0, 1.0, 3)
+        best = pts[np.argmin(((pts - x) ** 2).sum(1))]
+        np.testing.assert_allclose(S.project_weights(x, nonnegative=False), best, atol=0.01)
+    np.testing.assert_array_equal(S.project_weights(np.array([-0.8, 0.3]), nonnegative=False), [-1.0, 0.3])
 
 
 def test_prox_group_l1_is_the_proximal_map():
@@ -211,6 +221,32 @@ def test_recentre_modes():
         assert np.all(np.diff(run[mode]["objective"]) <= 0)
     with pytest.raises(ValueError, match="recentre"):
         S.splocs(seq.frames, None, seq.faces, 4, recentre="sometimes")
+
+
+def test_safeguarded_recentring_moves_a_centre_exactly_when_its_penalty_does_not_rise():
+    """Each outer step, rebuilt from the run one step shorter (runs are deterministic prefixes of each other):
+    a component whose argmax ||C_k^i|| left its centre moves there iff sum_i phi(d(i, new)) ||C_k^i|| is at most
+    the same sum around the old centre (phi on geodesics of the rest shape scaled into the unit cube)."""
+    seq = data_gen.articulated(n_verts=500, n_frames=20, seed=0)
+    rest, K = seq.frames[0], 8
+    unit = np.ptp(rest, axis=0).max()
+    runs = [S.splocs(seq.frames, None, seq.faces, K, n_iter=n) for n in range(4)]
+    accepted = refused = 0
+    for before, after in zip(runs, runs[1:]):
+        norms = np.linalg.norm(before["components"] * before["scale"], axis=-1)   # C as the step saw it
+        candidates = norms.argmax(axis=1)
+        for k in range(K):
+            old = before["centres"][k]
+            if candidates[k] == old:
+                assert after["centres"][k] == old
+                continue
+            phi = S.support_penalty(geodesic.from_sources(rest, seq.faces, [candidates[k]])[0] / unit, 0.1, 0.7)
+            moves = np.sum(phi * norms[k]) <= np.sum(before["support"][k] * norms[k])
+            assert after["centres"][k] == (candidates[k] if moves else old), k
+            accepted, refused = accepted + moves, refused + (not moves)
+        assert after["centre_moves_rejected"][-1] == np.sum(
+            [after["centres"][k] != candidates[k] != before["centres"][k] for k in range(K)])
+    assert accepted >= 1 and refused >= 1          # both branches of the rule were exercised
 
 
 def test_deterministic(bumps):

@@ -64,6 +64,17 @@ def test_temporal_part_by_hand():
     assert total == pytest.approx(0.7 * expected, rel=1e-13)
 
 
+def test_temporal_part_measures_both_sequences_in_the_truths_size():
+    """Lengths are divided by the truth's first-frame size for both sequences: an approximation at twice the
+    size moves twice as far per frame, and STED_t sees it (dividing by the approximation's own size would not)."""
+    faces = np.array([[0, 1, 2]])
+    truth = np.stack([TRIANGLE, TRIANGLE + [0.0, 0.0, 0.05]])       # every vertex moves 0.05 along z
+    size, tau = 1.0 / np.sqrt(3.0), 1.0 / 25.0
+    tl = np.sqrt((0.05 / size) ** 2 + tau ** 2)
+    expected = (np.sqrt((0.1 / size) ** 2 + tau ** 2) - tl) / tl
+    assert T.sted_temporal(truth, 2.0 * truth, faces) == pytest.approx(expected, rel=1e-13)
+
+
 def _brute_force_spatial(truth, approx, faces, rings):
     """Loops: BFS rings per vertex, the edges with both ends inside, the weighted deviation."""
     V = truth.shape[1]
