@@ -45,6 +45,7 @@ def test_subset_keeps_mesh_and_parts():
     sub = seq.subset(slice(0, 3, 2))
     np.testing.assert_array_equal(sub.frames, seq.frames[[0, 2]])
     assert sub.subset(1).n_frames == 1 and "a" in sub.parts
+    np.testing.assert_array_equal(seq.subset([2]).rest, v)     # the rest stays the rest, not the first kept frame
 
 
 @pytest.mark.parametrize("change, message", [
@@ -56,7 +57,10 @@ def test_subset_keeps_mesh_and_parts():
     (dict(rest=np.array([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0], [0, 0, 1]])),
      "rest has non-finite coordinates at vertices 1"),
     (dict(frames=np.full((1, 4, 3), np.inf)), "frames have non-finite"),
+    (dict(frames=np.stack([np.zeros((4, 3)), np.zeros((4, 3)), np.full((4, 3), np.nan)])),
+     "frames have non-finite coordinates at (frame, vertex) (2, 0)"),
     (dict(parts={"p": np.ones(3, bool)}), "part 'p' must be a (4,) mask"),
+    (dict(parts={"p": np.ones((4, 1), bool)}), "part 'p' must be a (4,) mask"),
 ])
 def test_sequence_rejects_bad_input_clearly(change, message):
     v, f = _tetra()
@@ -134,6 +138,18 @@ def test_manifold_problems_detects_each_defect():
     assert any("non-manifold vertices" in p and "vertex 0" in p for p in mesh.manifold_problems(bowtie, 5))
     assert any("belong to no face" in p for p in mesh.manifold_problems(f, 5))
     assert any("repeat a vertex" in p for p in mesh.manifold_problems(np.vstack([f, [[0, 0, 1]]]), 4))
+    # a face listed twice, the second time from another corner (the same triangle, the same orientation)
+    assert "duplicate faces" in mesh.manifold_problems(np.vstack([f, np.roll(f[:1], 1, axis=1)]), 4)
+    # a degenerate face is reported as such, and only as such (not also as a repeated directed edge)
+    assert mesh.manifold_problems(np.vstack([f, [[0, 0, 1]]]), 4) == ["1 faces repeat a vertex, e.g. face 4"]
+
+
+def test_collapsed_to_a_point_is_judged_frame_by_frame():
+    v, _ = _tetra()
+    frames = np.stack([v * 1e9, v * 1e-4 + 1.0, np.full_like(v, 3.0), np.zeros_like(v)])
+    # the second frame is tiny (1e-4) but a shape; beside a 1e9 frame a global scale would call it a point
+    assert mesh.collapsed_to_a_point(frames).tolist() == [False, False, True, True]
+    assert mesh.collapsed_to_a_point(frames[1]).shape == ()
 
 
 # --- selfcheck ----------------------------------------------------------------------------------

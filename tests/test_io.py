@@ -55,6 +55,8 @@ def test_save_without_parts_and_zero_padding_fits_n(tmp_path):
     names = sorted(p.name for p in (tmp_path / "long").iterdir())
     assert len(names) == 10002 and not (tmp_path / "long" / "parts.npz").exists()
     assert names[0] == "frame_00000.ply" and names[-2] == "frame_10000.ply" and names[-1] == "rest.ply"
+    mio.save_sequence(tmp_path / "ten_thousand", seq.subset(slice(0, 10000)), fmt="ply")   # 0..9999: 4 digits
+    assert (tmp_path / "ten_thousand" / "frame_9999.ply").exists()
     short = seq.subset(slice(0, 12))
     mio.save_sequence(tmp_path / "short", short, fmt="ply")
     _assert_same(short, mio.load_sequence(tmp_path / "short"))
@@ -173,6 +175,42 @@ def test_obj_quads_relative_indices_and_polygons(tmp_path):
     np.testing.assert_array_equal(back.faces[2], [1, 4, 2])
     # the quad's two triangles cover it: together they use its four corners
     assert set(back.faces[:2].ravel()) == {0, 1, 2, 3}
+
+
+def test_relative_indices_count_back_from_the_vertices_read_so_far(tmp_path):
+    """OBJ's -1 is the last vertex declared *before* the face, not the file's last: two triangles, each written
+    right after its own three vertices."""
+    tri = [[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    text = "".join(f"v {x} {y} {z}\n" for x, y, z in tri) + "f -3 -2 -1\n"
+    text += "".join(f"v {x + 5} {y} {z}\n" for x, y, z in tri) + "f -3 -2 -1\n"
+    (tmp_path / "two.obj").write_text(text)
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).faces, [[0, 1, 2], [3, 4, 5]])
+
+
+def test_obj_vertex_lines_with_weights_colours_tabs_and_continuations(tmp_path):
+    """The first three numbers of a v line are x y z (a fourth is a weight, six are colours); tabs separate
+    tokens like spaces; a backslash at the end of a line continues it (the OBJ specification)."""
+    text = ("v 1 2 3 0.5\nv\t4\t5\t6\nv 7 8 9 0.1 0.2 0.3\nv 1 1 \\\n 1\n"
+            "f 1 2 \\\n 3\nf\t1\t3\t4\n")
+    (tmp_path / "odd.obj").write_text(text)
+    seq = mio.load_sequence(tmp_path)
+    np.testing.assert_array_equal(seq.rest, [[1, 2, 3], [4, 5, 6], [7, 8, 9], [1, 1, 1]])
+    np.testing.assert_array_equal(seq.faces, [[0, 1, 2], [0, 2, 3]])
+
+
+def test_off_polygons_read_as_their_triangles(tmp_path):
+    """An OFF header counts polygons; a quad is two triangles, which is not a count mismatch."""
+    (tmp_path / "quad.off").write_text("OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    seq = mio.load_sequence(tmp_path)
+    assert seq.n_faces == 2 and set(seq.faces.ravel()) == {0, 1, 2, 3}
+
+
+def test_parts_masks_must_be_boolean(tmp_path):
+    seq = _sequence(n_frames=2, subdivisions=0)
+    mio.save_sequence(tmp_path, seq)
+    np.savez(tmp_path / "parts.npz", upper=seq.parts["upper"].astype(np.int64))    # 0/1 integers, not bool
+    with pytest.raises(MeshError, match=r"parts\.npz: part 'upper' must be a \(12,\) bool mask, got int64"):
+        mio.load_sequence(tmp_path)
 
 
 def _two_frames(tmp_path, seq=None):
@@ -460,3 +498,5 @@ def test_write_atomic_leaves_the_old_file_or_the_new_one_and_no_temporary(tmp_pa
 def test_natural_order_numbers_runs_of_digits_by_value():
     names = ["frame10.obj", "frame2.obj", "Frame1.obj", "frame2b.obj"]
     assert [p.name for p in mio.natural_order(names)] == ["Frame1.obj", "frame2.obj", "frame2b.obj", "frame10.obj"]
+    # letters compare without case, as a person reads them: "a1" before "B2" (plain sorting puts capitals first)
+    assert [p.name for p in mio.natural_order(["B2.obj", "a1.obj", "C0.obj"])] == ["a1.obj", "B2.obj", "C0.obj"]

@@ -224,6 +224,33 @@ def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_si
     assert len(at8.history["total"]) == 8 and np.array_equal(at8.history["total"], full.history["total"][:8])
 
 
+def test_a_checkpoint_resumes_only_its_own_data_and_settings(bar, tmp_path):
+    """The fingerprint covers every training frame (not only the first), the settings every option that shapes
+    the run; the latest checkpoint is the one with the most steps; the final codes are the final parameters'."""
+    kw = dict(n_components=3, progress=False, checkpoint_every=2)
+    plain = mm.fit(bar, steps=4, **kw)
+    with_checkpoints = mm.fit(bar, steps=4, checkpoint_dir=tmp_path, **kw)
+    assert np.array_equal(with_checkpoints.train_codes, plain.train_codes)
+    assert mm.latest_checkpoint(tmp_path) == tmp_path / "step_000004.npz"
+    # frames 2 and 3 swapped: the same features in another order, so the scaler and frame 0 are unchanged
+    other = meshae.MeshSequence("bar", bar.faces, bar.rest, bar.frames[[0, 1, 3, 2, 4, 5, 6, 7]])
+    with pytest.raises(MeshError, match="other training data"):
+        mm.fit(other, steps=6, resume=tmp_path, **kw)
+    with pytest.raises(ValueError, match=r"learning_rate=0\.001 \(now 0\.002\)"):
+        mm.fit(bar, steps=6, resume=tmp_path, learning_rate=2e-3, **kw)
+    resumed = mm.fit(bar, steps=6, resume=tmp_path, **kw)                # the folder: its latest checkpoint
+    assert np.array_equal(resumed.history["total"][:4], plain.history["total"])
+
+
+def test_decoded_spread_is_the_mean_deviation_across_shapes(trained, bar):
+    X = scaled_features(bar)
+    op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
+    params = trained._jax_params()
+    X_hat = np.asarray(mm.decode_scaled(params, op, mm.encode_scaled(params, op, jnp.asarray(X))), np.float64)
+    expected = X_hat.std(axis=0).mean() / X.astype(np.float64).std(axis=0).mean()     # over shapes, per entry
+    assert mm.decoded_spread(params, op, X) == pytest.approx(expected, rel=1e-5)
+
+
 def test_lbfgs_minimises_eq8_further_than_adam_in_as_many_steps(bar):
     """The opt-in optimiser minimises the same loss: measured here 19.8 (Adam) against 1.53 (L-BFGS) after 150 steps."""
     adam = mm.fit(bar, n_components=3, steps=150, progress=False)
@@ -399,6 +426,17 @@ def test_truncated_or_foreign_model_files_are_refused(trained, bar, tmp_path):
     moved = (bar.rest + 0.1, bar.faces)
     with pytest.raises(MeshError, match="another rest shape"):
         mm.Model.load(path, reference=moved)
+    flipped = bar.faces.copy()
+    flipped[0] = flipped[0, ::-1]                    # the same sizes, one face the other way round
+    with pytest.raises(MeshError, match="same sizes but different faces"):
+        mm.Model.load(path, reference=(bar.rest, flipped))
+    with np.load(path) as f:
+        arrays = dict(f)
+    arrays["faces"] = arrays["faces"].copy()
+    arrays["faces"][0, 0] = bar.n_verts              # one past the last vertex
+    np.savez(tmp_path / "bad_faces.npz", **arrays)
+    with pytest.raises(MeshError, match="faces index vertices outside"):
+        mm.Model.load(tmp_path / "bad_faces.npz")
     np.savez(tmp_path / "plain.npz", a=np.zeros(3))
     with pytest.raises(MeshError, match="not a meshae model file"):
         mm.Model.load(tmp_path / "plain.npz")
