@@ -115,6 +115,25 @@ def test_blank_keeps_the_def_and_the_task_and_indents_the_stub():
     assert asg.blank_solutions(text) == stub
     with pytest.raises(asg.NotebookError, match="never closed"):
         asg.blank_solutions("### BEGIN SOLUTION\nx = 1\n")
+    # markers inside a nested block: the stub takes their indentation
+    nested = "def f(x):\n    if x:\n        ### BEGIN SOLUTION\n        return 1\n        ### END SOLUTION\n"
+    assert asg.blank_solutions(nested) == ("def f(x):\n    if x:\n        # YOUR CODE HERE\n"
+                                           "        raise NotImplementedError\n")
+
+
+def test_solution_lines_and_is_open():
+    cell = nbformat.v4.new_code_cell("def f(x):\n    ### BEGIN SOLUTION\n    y = x + 1\n\n    return y\n"
+                                     "    ### END SOLUTION\n", metadata={"tags": ["exercise:f"]})
+    nb = nbformat.v4.new_notebook(cells=[cell])
+    assert asg.solution_lines(nb) == ["y = x + 1", "return y"]        # the first line after BEGIN included
+
+    def solved(x):
+        return x + 1
+
+    def still_open(x):
+        raise NotImplementedError
+
+    assert asg.is_open("f", {}) and asg.is_open("f", {"f": still_open}) and not asg.is_open("f", {"f": solved})
 
 
 def _solve(student: dict, solution: dict, name: str) -> dict:
@@ -134,6 +153,37 @@ def test_one_solved_exercise_scores_exactly_one(generated, tmp_path):
     r = grade.grade_notebook(tmp_path / name)
     status = {e["exercise"]: e["status"] for e in r["exercises"]}
     assert r["score"] == 1 and r["max_score"] == 2 and status == {"polar": "passed", "deformation_gradients": "open"}
+    assert not r["passed"] and r["percent"] == 50.0             # half done is not passed
+    assert grade.main([str(tmp_path / name)]) == 1
+
+
+def test_an_exercise_the_grader_has_no_checks_for_counts_against_the_score(tmp_path):
+    name = "08_synthesis.ipynb"
+    nb = asg.read_notebook(ROOT / "notebooks" / name)                 # the solution: its exercise passes
+    nb["cells"].append(nbformat.v4.new_code_cell("def bogus():\n    ### BEGIN SOLUTION\n    return 1\n"
+                                                 "    ### END SOLUTION\n", metadata={"tags": ["exercise:bogus"]}))
+    asg.write_notebook(nb, tmp_path / name)
+    r = grade.grade_notebook(tmp_path / name)
+    by = {e["exercise"]: e for e in r["exercises"]}
+    assert r["score"] == 1 and r["max_score"] == 2 and r["percent"] == 50.0 and not r["passed"]
+    assert by["bogus"]["status"] == "error" and "no checks for exercise 'bogus'" in by["bogus"]["message"]
+
+
+def test_code_that_ignores_the_interrupt_gets_a_fresh_kernel_and_the_rest_is_still_graded(generated, tmp_path):
+    """An answer that ignores the interrupt is stopped by restarting the kernel; the notebook's definitions are
+    then run again, so that the next exercise is graded as if nothing had happened."""
+    out, _ = generated
+    name = "05_sparsity_weights.ipynb"
+    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "omega")
+    stubborn = "import signal\n    signal.signal(signal.SIGINT, signal.SIG_IGN)\n    while True:\n        pass"
+    for c in nb["cells"]:
+        if asg.exercise_of(c) == "support_weights":
+            asg.set_cell_source(c, asg.cell_source(c).replace("raise NotImplementedError", stubborn))
+    asg.write_notebook(nb, tmp_path / name)
+    r = grade.grade_notebook(tmp_path / name, timeout=3)
+    by = {e["exercise"]: e for e in r["exercises"]}
+    assert by["support_weights"]["status"] == "timeout", by["support_weights"]
+    assert by["omega"]["passed"] and r["score"] == 1, by["omega"]
 
 
 def test_an_endless_loop_is_stopped_and_the_next_exercise_still_graded(generated, tmp_path):
@@ -188,6 +238,12 @@ def test_cli_exit_codes_and_json_for_a_folder(generated, tmp_path, capsys):
     doc = json.loads(res.stdout)
     scores = {Path(s["notebook"]).parent.name: s["score"] for s in doc["submissions"]}
     assert scores == {"alice": 1, "bob": 0} and doc["count"] == 2 and doc["mean_percent"] == 50.0
+    # a submission that cannot be read is reported (exit 2) and left out of the mean, not counted as a zero
+    (subs / "carol").mkdir()
+    (subs / "carol" / name).write_text("{not json")
+    res = _cli(subs, "--json")
+    doc = json.loads(res.stdout)
+    assert res.returncode == 2 and doc["count"] == 3 and doc["mean_percent"] == 50.0, res.stdout
     assert grade.main([str(subs / "alice" / name), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["percent"] == 100.0
 

@@ -6,6 +6,8 @@ and that each of them can reject wrong code.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.sparse.csgraph import connected_components
@@ -207,6 +209,69 @@ def test_each_check_fails_on_some_wrong_implementation(name):
                 assert c["message"], c
     assert caught == {c.name for c in ex.checks}, f"{name}: checks never failing: " \
         f"{sorted({c.name for c in ex.checks} - caught)}"
+
+
+def _poisoned(reference):
+    """The reference's answer with every float replaced by NaN (integers, e.g. indices, kept)."""
+    def nan_like(x):
+        if isinstance(x, dict):
+            return {k: nan_like(v) for k, v in x.items()}
+        if isinstance(x, (tuple, list)):
+            return type(x)(nan_like(v) for v in x)
+        a = np.asarray(x)
+        return np.full(a.shape, np.nan) if np.issubdtype(a.dtype, np.floating) else x
+    return lambda *args, **kw: nan_like(reference(*args, **kw))
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered")
+@pytest.mark.parametrize("name", sorted(checks.EXERCISES))
+def test_an_answer_of_nans_fails(name):
+    """NaN compares false with everything, so a tolerance test alone would let it through."""
+    report = checks.run_exercise(name, _poisoned(checks.EXERCISES[name].reference))
+    assert not report["passed"] and any("non-finite" in c["message"] for c in report["checks"]), report
+    with pytest.raises(checks.CheckFailed, match="non-finite value at index"):
+        checks.assert_close([1.0, np.nan], [1.0, 2.0], "x", rtol=1.0, atol=1.0)
+
+
+def _one_check_fails(name, candidate, check_name):
+    report = checks.run_exercise(name, candidate)
+    by_name = {c["check"]: c for c in report["checks"]}
+    assert not report["passed"] and not by_name[check_name]["passed"], (check_name, by_name[check_name])
+
+
+def _loss_omega_and_hinge_swapped(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
+    terms = dict(mm.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
+    terms["omega"], terms["z_penalty"] = terms["z_penalty"], terms["omega"]     # the total is still right
+    return terms
+
+
+def test_near_misses_fail_the_check_that_aims_at_them():
+    """Each check is tight where it claims to be: an answer off by a little, or wrong in one case only, fails the
+    check that names that property (not only some other check)."""
+    ref = {name: ex.reference for name, ex in checks.EXERCISES.items()}
+    _one_check_fails("deformation_gradients", lambda *a, **k: ref["deformation_gradients"](*a, **k) * (1 + 1e-6),
+                     "a similarity comes back exactly")
+    def dg_wrong_at_zero(rest, frames, faces, normal_weight=1.0):            # wrong only at normal_weight = 0
+        return ref["deformation_gradients"](rest, frames, faces, normal_weight=normal_weight or 0.25)
+    _one_check_fails("deformation_gradients", dg_wrong_at_zero, "normal_weight is honoured")
+    _one_check_fails("loss", _loss_omega_and_hinge_swapped, "every term, the authors' settings")
+
+    def lambda_nan_at_inf(d, d_min=0.2, d_max=0.4):
+        out = np.asarray(ref["support_weights"](d, d_min=d_min, d_max=d_max), float)
+        return np.where(np.isinf(d), np.nan, out)
+    _one_check_fails("support_weights", lambda_nan_at_inf, "breakpoints and inf")
+
+    def positions_off(model, codes, reference):
+        out = dict(ref["components"](model, codes, reference))
+        out["positions"] = np.asarray(out["positions"]) + 1e-3          # a thousandth of a unit off
+        return out
+    _one_check_fails("components", positions_off, "strength, distance, centre, positions")
+
+
+def test_an_exercise_without_checks_never_passes(monkeypatch):
+    monkeypatch.setitem(checks.EXERCISES, "polar", dataclasses.replace(checks.EXERCISES["polar"], checks=()))
+    report = checks.run_exercise("polar", checks.EXERCISES["polar"].reference)
+    assert not report["passed"] and report["status"] != "passed"
 
 
 def test_a_failure_states_expected_obtained_and_tolerance():

@@ -82,7 +82,25 @@ def test_fit_writes_model_codes_report_and_ranked_components(fitted, bar):
     assert (fitted / "components" / "gallery.png").exists()
     listed = json.loads((fitted / "components" / "components.json").read_text())
     assert [d["index"] for d in listed] == [c.index for c in comps]
+    for d, c in zip(listed, comps):
+        assert (d["rank"], d["center"], d["extreme"]) == (c.rank, c.center, c.extreme)
+        assert d["latent_value"] == c.latent[c.index] and d["reference_value"] == c.reference_latent[c.index]
+        assert d["distance"] == pytest.approx(c.distance, rel=1e-12)
     assert not list(fitted.rglob(".*.tmp")) and not list(fitted.rglob("*.tmp.npz"))
+
+
+def test_a_component_summary_reads_its_own_latent_entry():
+    """In components.json each component gives the value of its own entry of the code (its index), whatever its
+    rank (here rank 0 is latent dimension 2)."""
+    from meshae import analysis
+
+    z_r = np.array([0.1, 0.2, 0.3])
+    latent = z_r.copy()
+    latent[2] = 5.0
+    c = analysis.Component(index=2, rank=0, positions=np.zeros((4, 3)), strength=np.zeros(4), center=1,
+                           latent=latent, reference_latent=z_r, distance=1.5, extreme="max")
+    assert cli._component_summary(c) == {"rank": 0, "index": 2, "distance": 1.5, "center": 1, "extreme": "max",
+                                         "latent_value": 5.0, "reference_value": 0.3}
 
 
 def test_fit_reports_the_linear_baselines_at_the_same_k(fitted, bar, tmp_path, data_dir):

@@ -213,6 +213,21 @@ def test_parts_masks_must_be_boolean(tmp_path):
         mio.load_sequence(tmp_path)
 
 
+def test_a_reader_that_drops_vertices_is_not_trusted(tmp_path, monkeypatch):
+    """If trimesh ever reads fewer vertices than the file declares, vertex i may not be the file's vertex i:
+    refused, naming both counts (simulated: a reader that loses the last vertex)."""
+    (tmp_path / "quad.off").write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n")
+    real = mio._trimesh_load
+
+    def lossy(path, data, ext, **kw):
+        mesh = real(path, data, ext, **kw)
+        return trimesh.Trimesh(mesh.vertices[:-1], mesh.faces[:1], process=False)
+
+    monkeypatch.setattr(mio, "_trimesh_load", lossy)
+    with pytest.raises(MeshError, match=r"quad\.off: the file has 4 vertices but trimesh read 3"):
+        mio.load_sequence(tmp_path)
+
+
 def _two_frames(tmp_path, seq=None):
     seq = seq or _sequence(n_frames=2, subdivisions=0, parts=False)
     for m, frame in enumerate(seq.frames):

@@ -79,6 +79,19 @@ def test_bad_weights(trained, weights, match):
         synthesis.synthesize(model, weights, codes=codes)
 
 
+def test_components_of_two_references_and_codes_beyond_float32_are_refused(trained):
+    model, codes, comps = trained
+    others = analysis.components(model, codes=codes, reference=3)
+    with pytest.raises(ValueError, match="different reference shapes"):
+        synthesis.synthesis_code(comps[:2] + others[2:], {comps[0].index: 1.0})
+    c = comps[0]
+    step = c.latent[c.index] - c.reference_latent[c.index]
+    huge = 1e39 / abs(step)                 # finite in float64, beyond float32's 3.4e38 once in the code
+    with pytest.raises(ValueError, match=f"weight of component {c.index} .* beyond what the network can decode"):
+        synthesis.synthesis_code(comps, {c.index: huge})
+    assert np.isfinite(synthesis.synthesis_code(comps, {c.index: 1e30 / abs(step)})).all()
+
+
 def test_a_subset_of_components_names_what_is_there(trained):
     model, _, comps = trained
     with pytest.raises(ValueError, match="among the given components"):
