@@ -26,28 +26,10 @@ import time  # noqa: E402
 import tracemalloc  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _meshes import tube  # noqa: E402  (benchmarks/, on the path when run as a script)
 
 from meshae import acap  # noqa: E402
 from meshae._acap_consistency import axis_angle, bfs_levels, graph_of, propagate, refine  # noqa: E402
-
-
-def tube(n_around: int, n_along: int, length: float = 10.0, radius: float = 0.5):
-    """Capped tube along +x, (V, 3) and (F, 3)."""
-    a = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
-    x = np.linspace(0, length, n_along)
-    X, A = np.meshgrid(x, a, indexing="ij")
-    V = np.c_[X.ravel(), radius * np.cos(A.ravel()), radius * np.sin(A.ravel())]
-    i, j = (g.ravel() for g in np.meshgrid(np.arange(n_along - 1), np.arange(n_around), indexing="ij"))
-
-    def idx(ii, jj):
-        return ii * n_around + jj % n_around
-
-    F = np.r_[np.c_[idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)], np.c_[idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]]
-    jj = np.arange(n_around)
-    c0, c1 = len(V), len(V) + 1
-    F = np.r_[F, np.c_[np.full(n_around, c0), idx(0, jj + 1), idx(0, jj)],
-              np.c_[np.full(n_around, c1), idx(n_along - 1, jj), idx(n_along - 1, jj + 1)]]
-    return np.r_[V, [[0.0, 0, 0], [length, 0, 0]]], F.astype(np.int64)
 
 
 def animate(V: np.ndarray, n_frames: int, length: float = 10.0) -> np.ndarray:

@@ -43,6 +43,7 @@ and the lowest worst case, though not the lowest error on every seed (the uncapp
 from __future__ import annotations
 
 import numpy as np
+from _meshes import tube  # benchmarks/, on the path when run as a script
 from scipy.spatial import Delaunay
 
 import data_gen
@@ -69,24 +70,6 @@ def bend(V, angle: float, stretch: float = 1.0):
     return np.c_[np.sin(t) / angle, stretch * V[:, 1], (1 - np.cos(t)) / angle]
 
 
-def tube(n_around: int = 24, n_along: int = 40, length: float = 6.0, radius: float = 0.4):
-    a = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
-    x = np.linspace(0, length, n_along)
-    X, A = np.meshgrid(x, a, indexing="ij")
-    V = np.c_[X.ravel(), radius * np.cos(A.ravel()), radius * np.sin(A.ravel())]
-    i, j = (g.ravel() for g in np.meshgrid(np.arange(n_along - 1), np.arange(n_around), indexing="ij"))
-
-    def idx(ii, jj):
-        return ii * n_around + jj % n_around
-
-    F = np.r_[np.c_[idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)], np.c_[idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]]
-    jj = np.arange(n_around)
-    c0, c1 = len(V), len(V) + 1
-    caps = np.r_[np.c_[np.full(n_around, c0), idx(0, jj + 1), idx(0, jj)],
-                 np.c_[np.full(n_around, c1), idx(n_along - 1, jj), idx(n_along - 1, jj + 1)]]
-    return np.r_[V, [[0.0, 0, 0], [length, 0, 0]]], np.r_[F, caps].astype(np.int64)
-
-
 def twist(V, degrees: float, length: float = 6.0):
     t = np.deg2rad(degrees) * np.clip(V[:, 0] / length, 0, 1)
     c, s = np.cos(t), np.sin(t)
@@ -106,7 +89,7 @@ def cases():
         (V, F, np.stack([bend(V, a, 1 + a / 6) for a in angles])) for V, F in sheets]
     V, F = jittered_sheet(25)
     yield "jittered grid sheet 625, bent", [(V, F, np.stack([bend(V, a) for a in angles]))]
-    V, F = tube()
+    V, F = tube(24, 40, length=6.0, radius=0.4)
     yield "tube 962, twisted 0-300 deg", [(V, F, np.stack([twist(V, d) for d in np.linspace(0, 300, 6)]))]
     for name in ("twisting_bar", "articulated"):
         seq = data_gen.dataset(name)     # full size unless MESHAE_FAST is set
