@@ -67,6 +67,11 @@ the floor; the memory rate came out at 31-36 GB/s this time (15.7-20.4 before), 
 on that day's machine; the products plus XLA's passes do. Whole fits: V 2200, 2000 steps, 90.7 s, peak 638 MB;
 V 10000, 200 steps, 64.7 s, 1677 MB.
 
+Re-measured 2026-12-18 02:20 UTC, same code: step 46.5 ms, 1119 MFLOP, matmul 201.2 GFLOP/s, floor 5.56 ms, step /
+floor 8.4x; the six products alone 12.5 ms (2.25x the floor); memory 23.4 GB/s, memory floor 14.6 ms (2.62x the
+flop floor), step 3.2x it. Whole fits: V 2200, 2000 steps, 105.3 s, peak 693 MB; V 10000, 200 steps, 70.7 s,
+1892 MB.
+
 Tried 2026-12-15 and not adopted (old and new step compiled in one process, timed in interleaved rounds so that
 the machine's drift hits both): the two products whose result is (B, K) written with the K-row operand first,
 (C f^T)^T, with custom VJPs to keep that orientation in the backward pass (alone 2.8 ms either way: XLA
