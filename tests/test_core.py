@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 import meshae
-from meshae import config, mesh
+from meshae import config, mesh, sequence
 from meshae.selfcheck import assert_matches_library
 
 
@@ -148,8 +148,8 @@ def test_collapsed_to_a_point_is_judged_frame_by_frame():
     v, _ = _tetra()
     frames = np.stack([v * 1e9, v * 1e-4 + 1.0, np.full_like(v, 3.0), np.zeros_like(v)])
     # the second frame is tiny (1e-4) but a shape; beside a 1e9 frame a global scale would call it a point
-    assert mesh.collapsed_to_a_point(frames).tolist() == [False, False, True, True]
-    assert mesh.collapsed_to_a_point(frames[1]).shape == ()
+    assert sequence.collapsed_to_a_point(frames).tolist() == [False, False, True, True]
+    assert sequence.collapsed_to_a_point(frames[1]).shape == ()
 
 
 # --- selfcheck ----------------------------------------------------------------------------------

@@ -368,8 +368,8 @@ def test_a_training_frame_collapsed_to_a_point_warns(bar):
     seq = meshae.MeshSequence("bar", bar.faces, bar.rest, frames)
     with pytest.warns(RuntimeWarning, match=r"1 training frames have every vertex at the same point \(frames \[2\]\)"):
         mm.fit(seq, n_components=3, steps=1, progress=False)
-    assert meshae.mesh.collapsed_to_a_point(frames).tolist() == [m == 2 for m in range(len(frames))]
-    assert not meshae.mesh.collapsed_to_a_point(bar.frames * 1e-12).any()   # small is not collapsed
+    assert meshae.sequence.collapsed_to_a_point(frames).tolist() == [m == 2 for m in range(len(frames))]
+    assert not meshae.sequence.collapsed_to_a_point(bar.frames * 1e-12).any()   # small is not collapsed
 
 
 def test_bad_arguments_are_refused(bar):

@@ -39,8 +39,7 @@ import numpy as np
 import trimesh
 
 from .errors import MeshError
-from .mesh import collapsed_to_a_point
-from .sequence import MeshSequence
+from .sequence import MeshSequence, collapsed_to_a_point
 
 #: File extensions :func:`load_sequence` reads (compared case-insensitively).
 MESH_EXTENSIONS = (".obj", ".ply", ".off")
@@ -132,10 +131,9 @@ def _resolve_inputs(path_or_paths, rest):
         name = _common_stem(frame_paths)
     elif os.path.isdir(path_or_paths):
         folder = Path(path_or_paths)
-        files = [p for p in folder.iterdir()
-                 if p.suffix.lower() in MESH_EXTENSIONS and not p.name.startswith(".") and p.is_file()]
-        _refuse_broken_links(p for p in folder.iterdir() if p.suffix.lower() in MESH_EXTENSIONS
-                             and not p.name.startswith("."))
+        named = [p for p in folder.iterdir() if p.suffix.lower() in MESH_EXTENSIONS and not p.name.startswith(".")]
+        _refuse_broken_links(named)
+        files = [p for p in named if p.is_file()]
         rest_files = [p for p in files if p.stem.lower() == REST_STEM]
         if len(rest_files) > 1:
             raise MeshError(f"{folder}: several rest files ({', '.join(sorted(p.name for p in rest_files))}); "

@@ -103,15 +103,3 @@ def manifold_problems(faces: np.ndarray, n_verts: int) -> list[str]:
     if len(bad):
         problems.append(f"{len(bad)} non-manifold vertices (1-ring is not a single fan), e.g. vertex {int(bad[0])}")
     return problems
-
-
-def collapsed_to_a_point(points: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
-    """Whether every point of a set lies at one position: ``(..., V, 3)`` -> ``(...)`` bool.
-
-    Collapsed means the largest coordinate extent is at most ``rtol`` times the largest coordinate magnitude
-    (so all-zero frames count, and rounding of a far-off mesh does not). Such a frame has zero deformation
-    gradients, whose polar decomposition leaves the rotation undefined.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    extent = np.ptp(points, axis=-2).max(axis=-1)
-    return extent <= rtol * np.abs(points).max(axis=(-2, -1))

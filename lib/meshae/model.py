@@ -78,9 +78,8 @@ import numpy as np
 import optax
 
 from . import acap, conv, geodesic, io, sparsity
-from . import mesh as _mesh
 from .errors import MeshError
-from .sequence import MeshSequence
+from .sequence import MeshSequence, collapsed_to_a_point
 
 #: Channels per vertex of every convolution layer (the ACAP feature's 9; mu of Eq. 2 with the authors' layers).
 MU = 9
@@ -704,7 +703,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     :class:`DivergenceError` when the loss becomes non-finite (naming the step). Warns (RuntimeWarning) when
     the trained network decodes every training shape alike (:func:`decoded_spread` below
     :data:`COLLAPSE_SPREAD`), a finite loss but a useless model, and when a training frame has every vertex at
-    one point (:func:`meshae.mesh.collapsed_to_a_point`).
+    one point (:func:`meshae.sequence.collapsed_to_a_point`).
     """
     started = time.perf_counter()
     seq = _as_sequence(data)
@@ -818,7 +817,7 @@ def _check_training_settings(n_frames: int, batch_size, learning_rate, optimizer
 
 def _training_features(seq: MeshSequence, features, weights: str) -> np.ndarray:
     """The unscaled ACAP features (N, V, 9) of the training shapes: computed, or the caller's, checked."""
-    collapsed = np.flatnonzero(_mesh.collapsed_to_a_point(seq.frames))
+    collapsed = np.flatnonzero(collapsed_to_a_point(seq.frames))
     if collapsed.size:  # finite features (S = 0, an arbitrary R), so not an error, but hardly a shape to learn
         warnings.warn(f"meshae.fit: {collapsed.size} training frames have every vertex at the same point (frames "
                       f"{collapsed[:5].tolist()}{' ...' if collapsed.size > 5 else ''}); their features carry no "

@@ -122,3 +122,15 @@ def _first_bad(points: np.ndarray) -> str:
     shown = ", ".join(str(int(b[0])) if len(b) == 1 else str(tuple(int(i) for i in b)) for b in bad[:5])
     more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
     return shown + more
+
+
+def collapsed_to_a_point(points: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+    """Whether every point of a set lies at one position: ``(..., V, 3)`` -> ``(...)`` bool.
+
+    Collapsed means the largest coordinate extent is at most ``rtol`` times the largest coordinate magnitude
+    (so all-zero frames count, and rounding of a far-off mesh does not). Such a frame has zero deformation
+    gradients, whose polar decomposition leaves the rotation undefined.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    extent = np.ptp(points, axis=-2).max(axis=-1)
+    return extent <= rtol * np.abs(points).max(axis=(-2, -1))
