@@ -23,3 +23,15 @@ def tube(n_around: int, n_along: int, length: float = 10.0, radius: float = 0.5)
     F = np.r_[F, np.c_[np.full(n_around, c0), idx(0, jj + 1), idx(0, jj)],
               np.c_[np.full(n_around, c1), idx(n_along - 1, jj), idx(n_along - 1, jj + 1)]]
     return np.r_[V, [[0.0, 0, 0], [length, 0, 0]]], F.astype(np.int64)
+
+
+def fibonacci_sphere(n: int):
+    """A unit sphere of n vertices: the convex hull of a Fibonacci lattice (every point is on the hull), an
+    irregular triangulation of near-uniform edge length. (V, 3) and (F, 3)."""
+    import trimesh
+
+    i = np.arange(n) + 0.5
+    phi, theta = np.arccos(1 - 2 * i / n), np.pi * (1 + 5**0.5) * i
+    pts = np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+    hull = trimesh.convex.convex_hull(pts)
+    return np.asarray(hull.vertices), np.asarray(hull.faces, dtype=np.int64)

@@ -1,7 +1,7 @@
 """Which formulation of Eq. 1's neighbour mean trains fastest: a benchmark script (not a test).
 
 Run: ``.venv/bin/python benchmarks/conv.py [--mesh icosphere|articulated] [--n-verts 2562] [--batch 70]
-[--repeats 30] [--geodesic]``
+[--repeats 30]``
 
 At the size of the paper's SCAPE set (about 2.2k vertices, 70 shapes, 9 -> 9
 channels; here an icosphere with 2562 vertices), it times forward + backward
@@ -52,8 +52,6 @@ single numbers move by up to 2x between runs; the ratios held across runs.
   slots, autodiff                  2.89       65.67        12.32
   meshae.conv (custom_vjp)         2.88       10.18         1.91
   training step (Eq. 8 + grad): padded gather 139.5 ms, meshae.conv 51.7 ms (2.7x)
-
-  --geodesic: all-pairs heat geodesics 0.76 s at V = 2200, 3.65 s at V = 4600 (Fibonacci spheres)
 
 Every scatter-based formulation (the padded gather, segment_sum and BCOO under autodiff) spends most
 of its time in the backward scatter-add; the slot product alone is fast forward but its autodiff
@@ -218,22 +216,6 @@ def benchmark_conv(kind: str, n_verts: int, batch: int, d: int, k: int, repeats:
         print(f"  with {name:23s} {ms:8.2f} {'':>11s} {ms / steps['meshae.conv (custom_vjp)']:12.2f}", flush=True)
 
 
-def benchmark_geodesic(sizes=(2200, 4600)) -> None:
-    """All-pairs heat geodesics (the Lambda precomputation) on spheres of roughly these sizes."""
-    from meshae import geodesic
-
-    for n in sizes:
-        # a sphere of n vertices: the convex hull of a Fibonacci lattice (every point is on the hull)
-        i = np.arange(n) + 0.5
-        phi, theta = np.arccos(1 - 2 * i / n), np.pi * (1 + 5**0.5) * i
-        pts = np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
-        sphere = trimesh.convex.convex_hull(pts)
-        verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-        start = time.perf_counter()
-        geodesic.distances(verts, faces)
-        print(f"all-pairs heat geodesics, V = {len(verts)}: {time.perf_counter() - start:.2f} s")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mesh", choices=["icosphere", "articulated"], default="icosphere")
@@ -243,11 +225,8 @@ def main() -> None:
     parser.add_argument("--channels", type=int, default=9)
     parser.add_argument("--components", type=int, default=50, help="K, rows of C")
     parser.add_argument("--repeats", type=int, default=30)
-    parser.add_argument("--geodesic", action="store_true", help="also time all-pairs geodesics at 2.2k and 4.6k")
     args = parser.parse_args()
     benchmark_conv(args.mesh, args.n_verts, args.batch, args.channels, args.components, args.repeats)
-    if args.geodesic:
-        benchmark_geodesic()
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 import warnings
 
 import numpy as np
@@ -197,13 +196,19 @@ def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
     assert not (tmp_path / "o").exists()
 
 
-def test_fit_refuses_an_output_it_cannot_create_before_training(capsys, tmp_path, data_dir):
-    """An --out below a file fails at once (a fit of 10^6 steps would take hours), and leaves nothing behind."""
+def test_fit_refuses_an_output_it_cannot_create_before_training(capsys, tmp_path, data_dir, monkeypatch):
+    """An --out below a file fails at once, before the inputs are read or a step is trained (a fit of 10^6
+    steps would take hours), and leaves nothing behind."""
     (tmp_path / "file").write_text("x")
-    started = time.perf_counter()
-    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "file" / "run"),
-                            "--steps", "1000000"], "cannot create the output folder")
-    assert time.perf_counter() - started < 30
+
+    def too_late(*args, **kwargs):
+        raise AssertionError("the output folder must be checked before this runs")
+
+    with monkeypatch.context() as patched:
+        patched.setattr(io, "load_sequence", too_late)
+        patched.setattr(mm, "fit", too_late)
+        run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "file" / "run"),
+                                "--steps", "1000000"], "cannot create the output folder")
     nested = tmp_path / "a" / "b" / "run"
     assert cli.main(["fit", str(tmp_path / "nowhere"), "-K", "2", "--out", str(nested)]) == 2
     assert not (tmp_path / "a").exists()   # the probe folders are taken away again

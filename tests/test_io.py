@@ -187,6 +187,37 @@ def test_relative_indices_count_back_from_the_vertices_read_so_far(tmp_path):
     np.testing.assert_array_equal(mio.load_sequence(tmp_path).faces, [[0, 1, 2], [3, 4, 5]])
 
 
+def test_the_same_relative_face_text_after_other_vertices_is_other_faces(tmp_path):
+    """A later frame is read with the first frame's faces when its face lines are the same text; with relative
+    indices the same text means other faces if the v lines fall elsewhere, so such a frame is refused, never read
+    with the first frame's faces."""
+    tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+    moved = "v 5 0 0\nv 6 0 0\nv 5 1 0\n"
+    (tmp_path / "0000.obj").write_text(tri + "f -3 -2 -1\n" + moved + "f -3 -2 -1\n")
+    (tmp_path / "0001.obj").write_text(tri + moved + "f -3 -2 -1\nf -3 -2 -1\n")   # both faces on the last three
+    with pytest.raises(MeshError, match=r"0001\.obj: .*triangle"):
+        mio.load_sequence(tmp_path)
+    (tmp_path / "0001.obj").write_text(moved + "f -3 -2 -1\n" + tri + "f -3 -2 -1\n")   # the same faces: read
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames[1], [[5, 0, 0], [6, 0, 0], [5, 1, 0],
+                                                                          [0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
+@pytest.mark.parametrize("which", ["0000.obj", "0001.obj"])
+def test_whitespace_other_than_space_and_tab_does_not_shift_coordinates(tmp_path, which):
+    """Only spaces and tabs separate an OBJ line's numbers: a form feed inside ``1\x0c5`` makes one token that is
+    not a number, so the line is named; the coordinates of the lines after it never move up one place."""
+    _two_frames(tmp_path)
+    text = (tmp_path / which).read_text().splitlines()
+    second = [i for i, t in enumerate(text) if t.startswith("v ")][1]
+    text[second] = "v 1\x0c5 2 3"
+    (tmp_path / which).write_text("\n".join(text) + "\n")
+    with pytest.raises(MeshError, match=re.escape(which) + r": vertex 1 .* is not three numbers"):
+        mio.load_sequence(tmp_path)
+    text[second] = "v 1\u00a0 2 3 \u00e9"   # a no-break space after a number, and a stray letter after x y z
+    (tmp_path / which).write_text("\n".join(text) + "\n")
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames[int(which[3])][1], [1, 2, 3])
+
+
 def test_obj_vertex_lines_with_weights_colours_tabs_and_continuations(tmp_path):
     """The first three numbers of a v line are x y z (a fourth is a weight, six are colours); tabs separate
     tokens like spaces; a backslash at the end of a line continues it (the OBJ specification)."""
@@ -203,6 +234,39 @@ def test_off_polygons_read_as_their_triangles(tmp_path):
     (tmp_path / "quad.off").write_text("OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
     seq = mio.load_sequence(tmp_path)
     assert seq.n_faces == 2 and set(seq.faces.ravel()) == {0, 1, 2, 3}
+
+
+def _off_text(verts, faces, header="OFF\n{v} {f} 0\n", colour=""):
+    return (header.format(v=len(verts), f=len(faces))
+            + "".join(f"{x!r} {y!r} {z!r}{colour}\n" for x, y, z in verts.tolist())
+            + "".join(f"3 {i} {j} {k}\n" for i, j, k in faces.tolist()))
+
+
+@pytest.mark.parametrize("header, colour", [("OFF\n{v} {f} 0\n", ""), ("OFF {v} {f} 0\n", ""),
+                                            ("# made by hand\n\nCOFF\n  {v} {f} 0\n", " 255 0 0 255"),
+                                            ("OFF\n{v} {f} 0\n", "  # a comment")])
+def test_off_frames_read_exactly_in_every_layout(tmp_path, header, colour):
+    """Later OFF frames with the first frame's face lines skip trimesh: they must read the same values as trimesh
+    does, in each header layout, with colours or comments after the coordinates."""
+    seq = _sequence(n_frames=3, parts=False)
+    for m, frame in enumerate(seq.frames):
+        (tmp_path / f"{m}.off").write_text(_off_text(frame, seq.faces, header, colour))
+    back = mio.load_sequence(tmp_path)
+    np.testing.assert_array_equal(back.frames, seq.frames)
+    np.testing.assert_array_equal(back.faces, seq.faces)
+
+
+def test_off_frames_with_other_faces_or_an_unread_layout_go_through_trimesh(tmp_path, monkeypatch):
+    seq = _sequence(n_frames=2, parts=False)
+    (tmp_path / "0.off").write_text(_off_text(seq.frames[0], seq.faces))
+    (tmp_path / "1.off").write_text(_off_text(seq.frames[1], seq.faces[::-1]))
+    with pytest.raises(MeshError, match=r"1\.off: triangle 0 is"):
+        mio.load_sequence(tmp_path)
+    (tmp_path / "1.off").write_text(_off_text(seq.frames[1], seq.faces))
+    # where the whole-text parse of the first file differs from trimesh's, no later file is read by it either
+    real = mio._plain_off
+    monkeypatch.setattr(mio, "_plain_off", lambda data, n: (real(data, n)[0] + 1.0, real(data, n)[1]))
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames, seq.frames)
 
 
 def test_parts_masks_must_be_boolean(tmp_path):
@@ -460,16 +524,19 @@ def test_failed_save_leaves_no_file_behind(tmp_path, monkeypatch):
     assert {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()} == before
 
 
-def test_load_is_fast_for_a_long_sequence(tmp_path):
-    # 40 frames of a 2.5k-vertex mesh: a guard against per-vertex Python loops creeping in
-    import time
-
-    seq = _sequence(n_frames=40, subdivisions=4, parts=False)
-    mio.save_sequence(tmp_path, seq)
-    start = time.perf_counter()
-    back = mio.load_sequence(tmp_path)
-    assert time.perf_counter() - start < 4.0
-    np.testing.assert_array_equal(back.frames, seq.frames)
+def test_loading_and_saving_run_no_python_loop_per_vertex(tmp_path, library_lines):
+    """The Python lines meshae runs to load and to save a sequence do not grow with the vertex count (a loop
+    per vertex or per line of the files would add thousands); benchmarks/io.py measures the speed."""
+    counts = {}
+    for subdivisions in (2, 4):                                   # 162 and 2562 vertices, 4 frames each
+        seq = _sequence(n_frames=4, subdivisions=subdivisions, parts=False)
+        folder = tmp_path / str(subdivisions)
+        _, saved = library_lines(mio.save_sequence, folder, seq)
+        back, loaded = library_lines(mio.load_sequence, folder)
+        np.testing.assert_array_equal(back.frames, seq.frames)
+        counts[seq.n_verts] = saved, loaded
+    (small, big) = counts.values()
+    assert all(abs(b - a) <= 30 for a, b in zip(small, big)), counts
 
 
 @pytest.mark.parametrize("fmt", ["obj", "ply", "off"])

@@ -16,6 +16,13 @@ OBJ with ``f v/vt`` faces, splits an OBJ with several materials into copies, dro
 two-vertex ``f`` lines) the file is either made plain first or a
 :class:`~meshae.MeshError` says what is wrong, never a silently wrong mesh.
 
+Long sequences: the first file is read by trimesh and checked as above; a later OBJ
+or OFF file whose face lines are the same text as the first file's has the same
+faces, so only its vertex lines are parsed, over the whole text at once (regular
+expressions and numpy, no Python loop per line), and checked. About 2 us per
+vertex and frame for OBJ and OFF, 0.2 us for binary PLY, on the 2-core machine
+(``benchmarks/io.py``).
+
 Folder convention (written by :func:`save_sequence`, read by :func:`load_sequence`)::
 
     folder/frame_0000.obj ... frame_<N-1>.obj   the frames, in natural order
@@ -223,10 +230,13 @@ def _check_same_connectivity(path, verts, faces, ref_path, ref_verts, ref_faces)
 def _read_mesh(path: Path, reference=None):
     """Read one file: ((V, 3) float64 vertices exactly as in the file and in its order, (F, 3) int64 triangles, key).
 
-    ``key`` is the OBJ's face text (None for other formats). When ``reference`` (an
+    ``key`` is the text that fixes the faces: an OBJ's face lines, an OFF's header and
+    face lines (None for PLY, for an OBJ with relative indices, and for an OFF whose
+    vertices :func:`_plain_off` cannot read as trimesh does). When ``reference`` (an
     earlier result) has the same key, the faces are those of the reference, because
-    the same text parses to the same faces, and trimesh parses only the vertices:
-    this halves the time to load a long sequence of OBJ frames.
+    the same text parses to the same faces: neither the indices nor trimesh run again,
+    which makes a long sequence of OBJ frames load twice as fast and of OFF frames
+    four times (``benchmarks/io.py``).
     """
     ext = path.suffix.lower()
     if ext not in MESH_EXTENSIONS:
@@ -237,17 +247,25 @@ def _read_mesh(path: Path, reference=None):
         raise MeshError(f"{path}: cannot read the file ({err.strerror or err})") from err
     key = expected = None
     if ext == ".obj":
-        v_text, key, expected, obj_verts = _plain_obj(path, data)
-        if v_text and not key:
-            raise MeshError(f"{path}: {expected[0]} vertices but no faces (a point cloud, not a mesh)")
-        if reference is not None and key == reference[2]:
+        known = None if reference is None else reference[2]
+        f_text, expected, obj_verts, key = _plain_obj(path, data, known)
+        if len(obj_verts) and not f_text:
+            raise MeshError(f"{path}: {len(obj_verts)} vertices but no faces (a point cloud, not a mesh)")
+        if known is not None and key == known:
             if not len(obj_verts):
                 raise MeshError(f"{path}: no vertices (an empty file, or no OBJ mesh data)")
             return _check_finite(path, obj_verts), reference[1], key
-        data = v_text + key
+        data = _coords_text("v ", obj_verts).encode() + f_text   # trimesh reads well-formed numbers, the same values
     elif ext == ".off":
         expected = _off_counts(path, data)
-    mesh = _trimesh_load(path, data, ext, force="mesh")
+        off_verts, key = _plain_off(data, expected[0])
+        if reference is not None and key is not None and key == reference[2]:
+            return _check_finite(path, off_verts), reference[1], key
+        if b"#" in data:   # trimesh's OFF reader would count the words of a comment as numbers
+            data = re.sub(rb"#[^\r\n]*", b"", data)
+    mesh = _trimesh_load(path, data, ext)
+    if isinstance(mesh, trimesh.Scene):   # not a file's usual content; force="mesh" would cost 1 ms on every file
+        mesh = mesh.to_mesh()
     verts = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(mesh, "faces", np.empty((0, 3))), dtype=np.int64)
     if ext == ".ply":
@@ -259,6 +277,8 @@ def _read_mesh(path: Path, reference=None):
     _check_counts(path, verts, faces, expected)
     if ext == ".obj":   # the same parse as every later frame with these faces (the fast path above)
         verts = obj_verts
+    if ext == ".off" and (off_verts is None or not np.array_equal(off_verts, verts, equal_nan=True)):
+        key = None      # later frames are read as trimesh reads them, not by a parse that differs from it here
     if faces.min() < 0 or faces.max() >= verts.shape[0]:
         raise MeshError(f"{path}: face indices must lie in [0, {verts.shape[0]}), got "
                         f"[{faces.min()}, {faces.max()}]")
@@ -298,46 +318,74 @@ def _check_finite(path: Path, verts: np.ndarray) -> np.ndarray:
     return verts
 
 
-def _plain_obj(path: Path, data: bytes):
-    """The OBJ reduced to its ``v`` lines and vertex-index-only ``f`` lines, and the counts they imply.
+def _plain_obj(path: Path, data: bytes, known_faces=None):
+    """An OBJ's vertices, and its ``f`` lines reduced to vertex indices, for trimesh to triangulate.
 
     trimesh's OBJ reader drops vertices after the last referenced one when faces
     carry texture/normal indices (``f 1/1/1 ...``), and splits a file with several
     materials or objects into copies of the vertices; given only ``v`` and plain ``f``
-    lines it keeps exactly the file's vertices in their order.
-    Returns (v bytes, f bytes, (n_verts, n_triangles, exact=True), the (V, 3) vertices of the ``v`` lines).
+    lines it keeps exactly the file's vertices in their order. Every step runs over the
+    whole text at once (regular expressions, str methods, numpy), never a Python loop per line.
+
+    Returns (f bytes, (n_verts, n_triangles, exact=True), the (V, 3) vertices of the ``v`` lines, key). The key
+    is the f bytes, for :func:`_read_mesh`'s fast path: when it equals ``known_faces`` (an earlier file's), the
+    indices are not parsed again and the counts are None. A file with relative indices has no key (None), since
+    the same text means other faces when the ``v`` lines fall elsewhere.
     """
     # utf-8-sig: editors on Windows start files with a byte-order mark, which would hide the first line
     # and CR alone ends lines in files from classic Mac OS tools
     text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n").replace("\\\n", "")
-    lines = [(kind, rest.split("#", 1)[0]) for kind, rest in   # a trailing "# comment" is not data
-             re.findall(r"^[ \t]*([vf])[ \t]+([^\n]*)", text, flags=re.MULTILINE)]
-    v_rests = [rest for kind, rest in lines if kind == "v"]
+    if "#" in text:   # a "# comment", whole-line or trailing, is not data
+        text = _OBJ_COMMENT.sub("", text)
+    text = "\n" + text   # every line starts after a newline: a literal first character makes the search fast
+    v_rests = _OBJ_V.findall(text)
     verts = _obj_vertices(path, v_rests)
-    if any(kind == "f" and "-" in rest for kind, rest in lines):
-        lines = _absolute_obj_indices(lines)
-    f_text = re.sub(r"/\S*", "", "\n".join(rest for kind, rest in lines if kind == "f"))
+    f_text = _OBJ_SLASHES.sub("", "\n".join(_OBJ_F.findall(text)))
+    f_key = ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
+    if known_faces is not None and f_key == known_faces:
+        return f_key, None, verts, f_key
     n_faces = f_text.count("\n") + 1 if f_text else 0
     sizes = _tokens_per_line(f_text, n_faces)
     short = np.flatnonzero(sizes < 3)
     if short.size:
         raise MeshError(f"{path}: face {int(short[0])} has {int(sizes[short[0]])} vertices; a face needs at least 3")
-    indices = np.array(f_text.split(), dtype=object)
     try:
-        indices = indices.astype(np.int64)
+        indices = _tokens(f_text).astype(np.int64)
     except ValueError as err:
         raise MeshError(f"{path}: a face has a vertex index that is not an integer ({err})") from err
     except OverflowError:
         raise MeshError(f"{path}: a face has a vertex index too large to be one of the file's "
                         f"{len(v_rests)} vertices") from None
+    relative = indices < 0
+    if relative.any():   # OBJ's relative indices count back from the last v line before the face: -1 is that one
+        is_v = np.array(_OBJ_KIND.findall(text)) == "v"   # the v and f lines in file order
+        v_before = np.cumsum(is_v)[~is_v]
+        indices[relative] += np.repeat(v_before, sizes)[relative] + 1
+        f_key = None
+        f_text = _index_lines(indices, sizes)
     bad = np.flatnonzero((indices < 1) | (indices > len(v_rests)))
     if bad.size:
         face = int(np.searchsorted(np.cumsum(sizes), bad[0], side="right"))
         raise MeshError(f"{path}: face {face} refers to vertex {int(indices[bad[0]])}, but the file has "
                         f"{len(v_rests)} vertices (OBJ indices run from 1)")
-    v_text = ("v " + "\nv ".join(v_rests) + "\n") if v_rests else ""
-    f_text = ("f " + f_text.replace("\n", "\nf ") + "\n") if f_text else ""
-    return v_text.encode(), f_text.encode(), (len(v_rests), int((sizes - 2).sum()), True), verts
+    f_text = ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
+    return f_text, (len(v_rests), int((sizes - 2).sum()), True), verts, f_key
+
+
+_OBJ_COMMENT = re.compile(r"#[^\n]*")
+_OBJ_V = re.compile(r"\n[ \t]*v[ \t]+([^\n]*)")
+_OBJ_F = re.compile(r"\n[ \t]*f[ \t]+([^\n]*)")
+_OBJ_KIND = re.compile(r"\n[ \t]*([vf])[ \t]")                 # the lines that _OBJ_V and _OBJ_F find
+_OBJ_SLASHES = re.compile(r"/\S*")                          # f 1/2/3 and f 1//3: the vertex index is before "/"
+_OBJ_TOKEN = re.compile(r"[^ \t\n]+")                       # what _tokens_per_line counts as a token
+_OTHER_SPACE = "\x0b\x0c\x1c\x1d\x1e\x1f"                    # str.split's ASCII whitespace besides " \t\n\r"
+
+
+def _tokens(text: str) -> np.ndarray:
+    """The tokens that :func:`_tokens_per_line` counts, as an object array of str (str.split when it agrees)."""
+    if text.isascii() and not any(c in text for c in _OTHER_SPACE):
+        return np.array(text.split(), dtype=object)
+    return np.array(_OBJ_TOKEN.findall(text), dtype=object)
 
 
 def _obj_vertices(path: Path, v_rests) -> np.ndarray:
@@ -345,20 +393,32 @@ def _obj_vertices(path: Path, v_rests) -> np.ndarray:
     an optional w or colour after them is ignored, as trimesh does); the error names the first bad line."""
     if not v_rests:
         return np.empty((0, 3))
-    sizes = _tokens_per_line("\n".join(v_rests), len(v_rests))
+    joined = "\n".join(v_rests)
+    sizes = _tokens_per_line(joined, len(v_rests))
     short = np.flatnonzero(sizes < 3)
     if short.size:
         i = int(short[0])
         raise MeshError(f"{path}: vertex {i} ('v {v_rests[i].strip()}') has {int(sizes[i])} coordinates; a vertex "
                         "needs 3")
     try:
-        return np.array([rest.split()[:3] for rest in v_rests], dtype=np.float64)
+        return _leading_xyz(joined, sizes)
     except ValueError:
         for i, rest in enumerate(v_rests):   # only on the error path: find the first line that does not parse
             try:
-                np.array(rest.split()[:3], dtype=np.float64)
+                np.array(_OBJ_TOKEN.findall(rest)[:3], dtype=object).astype(np.float64)
             except ValueError:
                 raise MeshError(f"{path}: vertex {i} ('v {rest.strip()}') is not three numbers") from None
+        raise
+
+
+def _leading_xyz(joined: str, sizes: np.ndarray) -> np.ndarray:
+    """(L, 3) float64: the first three numbers of each line of ``joined`` (``sizes``: tokens per line, each >= 3),
+    by float() of each string, so every coordinate is the double nearest its text. ValueError if one is not a
+    number."""
+    tokens = _tokens(joined)
+    xyz = tokens.reshape(-1, 3) if len(tokens) == 3 * len(sizes) else \
+        tokens[(np.cumsum(sizes) - sizes)[:, None] + np.arange(3)]
+    return xyz.astype(np.float64)
 
 
 def _tokens_per_line(text: str, n_lines: int) -> np.ndarray:
@@ -372,17 +432,38 @@ def _tokens_per_line(text: str, n_lines: int) -> np.ndarray:
     return np.bincount(line[starts], minlength=n_lines)
 
 
-def _absolute_obj_indices(lines):
-    """Turn OBJ's relative (negative) face indices, counted back from the last ``v`` so far, into absolute ones."""
-    out, n_v = [], 0
-    for kind, rest in lines:
-        if kind == "v":
-            n_v += 1
-        else:
-            tokens = [re.sub(r"/\S*", "", t) for t in rest.split()]
-            rest = " ".join(str(n_v + 1 + int(t)) if t.startswith("-") else t for t in tokens)
-        out.append((kind, rest))
-    return out
+def _index_lines(indices: np.ndarray, sizes: np.ndarray) -> str:
+    """The face lines' text again, from their vertex indices (flat) and the number on each line."""
+    ends = np.zeros(len(indices), dtype=bool)
+    ends[np.cumsum(sizes) - 1] = True
+    return "".join(np.char.add(indices.astype(str), np.where(ends, "\n", " ")).tolist())[:-1]
+
+
+def _plain_off(data: bytes, n_verts: int):
+    """(the (V, 3) vertices, the key) of an OFF or COFF file's text, parsed over the whole text at once, or
+    (None, None) where this parse does not apply (other OFF variants, a vertex line that is not numbers): then
+    trimesh reads the file. The key is every non-blank line but the vertex lines: header, counts and faces."""
+    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
+    if "#" in text:
+        text = _OBJ_COMMENT.sub("", text)
+    lines = _NONBLANK.findall("\n" + text)
+    head = lines[0].split() if lines else []
+    if not head or head[0] not in ("OFF", "COFF"):
+        return None, None
+    start = 1 if len(head) > 1 else 2                # "OFF V F E" on one line, or "OFF" and then "V F E"
+    v_rests = lines[start:start + n_verts]
+    joined = "\n".join(v_rests)
+    sizes = _tokens_per_line(joined, len(v_rests))
+    if len(v_rests) != n_verts or (sizes < 3).any():
+        return None, None
+    try:
+        verts = _leading_xyz(joined, sizes)
+    except ValueError:
+        return None, None
+    return verts, "\n".join(lines[:start] + lines[start + n_verts:])
+
+
+_NONBLANK = re.compile(r"\n[ \t]*([^ \t\n][^\n]*)")   # on "\n" + text: each line that is not blank, unindented
 
 
 def _off_counts(path: Path, data: bytes):

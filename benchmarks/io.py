@@ -1,0 +1,115 @@
+"""Loading and saving a long sequence of mesh files against the work no exact reader or writer can skip.
+
+Run: ``.venv/bin/python benchmarks/io.py [--sizes 3000x100 10000x30] [--repeats 3]``
+
+For each size (vertices x frames of data_gen's articulated body) and format, the best of ``--repeats`` runs of
+:func:`meshae.io.save_sequence` and :func:`meshae.io.load_sequence` on a temporary folder, against floors
+measured in the same run:
+
+* load floor: read every file's bytes, and turn its 3V coordinates into doubles: for OBJ and OFF, the
+  conversion of each coordinate's text (already cut out of the file, untimed) by ``float`` in numpy's loop
+  (``astype(float64)`` of an object array: the cheapest exact text-to-double path numpy has); for PLY,
+  ``np.frombuffer`` of the binary block;
+* save floor: format the coordinates with ``%.17g`` (17 significant digits: text that reads back bit for
+  bit) and write the bytes, one file per frame (for PLY, the coordinates' bytes);
+* for comparison, ``trimesh.load(..., process=False)`` of every file, what a user would reach for otherwise.
+
+The loader parses each OBJ's text with regular expressions and numpy over the whole file (no Python loop per
+line) and reuses the first frame's faces when a later frame's face lines are the same text; the tests check
+the structure (no Python lines per vertex), this script the speed.
+
+Measured on the 2-core machine, 2026-12-18 (seconds; ratio = meshae / floor):
+
+       V    N  fmt   load s  floor s  ratio  trimesh s   save s  floor s  ratio  us/vertex-frame
+    3000  100  obj    0.601    0.176   3.42      0.870    0.366    0.321   1.14            2.002
+    3000  100  ply    0.073    0.002  36.37      0.039    0.022    0.005   4.40            0.243
+    3000  100  off    0.522    0.177   2.95      1.654    0.385    0.350   1.10            1.741
+   10000   30  obj    0.737    0.178   4.14      0.894    0.409    0.344   1.19            2.457
+   10000   30  ply    0.057    0.001  41.12      0.018    0.025    0.004   6.11            0.188
+   10000   30  off    0.612    0.175   3.50      1.728    0.372    0.342   1.09            2.042
+
+Before the whole-text parse (the same day, 3000 x 100): OBJ 1.28 s, OFF 1.80 s, PLY 0.20 s. The OBJ reader
+then split each line in Python; OFF frames all went through trimesh's reader; every file went through
+trimesh's ``force="mesh"`` path, which costs about 1 ms a file. A binary PLY's floor is a bare
+``np.frombuffer``, so its ratio is large; per vertex-frame it is the fastest format (trimesh reads it, and
+the checks of each frame cost about as much again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import data_gen
+from meshae import io
+
+
+def best_of(repeats: int, fn, *args) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def load_floor(files, fmt: str, coordinate_texts) -> None:
+    for path, texts in zip(files, coordinate_texts):
+        data = path.read_bytes()
+        if fmt == "ply":
+            np.frombuffer(data, dtype="<f8", count=texts, offset=data.index(b"end_header\n") + 11)
+        else:
+            texts.astype(np.float64)
+
+
+def save_floor(folder: Path, frames: np.ndarray, fmt: str) -> None:
+    line = "%.17g %.17g %.17g\n"
+    for m, frame in enumerate(frames):
+        data = frame.astype("<f8").tobytes() if fmt == "ply" else \
+            ((line * len(frame)) % tuple(frame.ravel().tolist())).encode()
+        (folder / f"{m}.{fmt}").write_bytes(data)
+
+
+def trimesh_load(files) -> None:
+    for path in files:
+        trimesh.load(path, process=False)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", nargs="+", default=["3000x100", "10000x30"], help="VERTICESxFRAMES")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(f"{'V':>6} {'N':>4} {'fmt':>4} {'load s':>8} {'floor s':>8} {'ratio':>6} {'trimesh s':>10} "
+          f"{'save s':>8} {'floor s':>8} {'ratio':>6} {'us/vertex-frame':>16}")
+    for size in args.sizes:
+        n_verts, n_frames = (int(t) for t in size.split("x"))
+        seq = data_gen.articulated(n_verts=n_verts, n_frames=n_frames, seed=0)
+        for fmt in ("obj", "ply", "off"):
+            with tempfile.TemporaryDirectory() as tmp:
+                folder = Path(tmp) / "seq"
+                files = io.save_sequence(folder, seq, fmt=fmt)
+                frames_files = [f for f in files if f.stem.startswith("frame")]
+                texts = [fr.shape[0] * 3 if fmt == "ply" else
+                         np.array([f"{x:.17g}" for x in fr.ravel()], dtype=object)
+                         for fr in seq.frames]
+                save = best_of(args.repeats, partial(io.save_sequence, folder, seq, fmt=fmt, overwrite=True))
+                floor_dir = Path(tmp) / "floor"
+                floor_dir.mkdir()
+                save_min = best_of(args.repeats, save_floor, floor_dir, seq.frames, fmt)
+                load = best_of(args.repeats, io.load_sequence, folder)
+                load_min = best_of(args.repeats, load_floor, frames_files, fmt, texts)
+                other = best_of(1, trimesh_load, frames_files)
+            per = 1e6 * load / (seq.n_verts * seq.n_frames)
+            print(f"{seq.n_verts:>6} {seq.n_frames:>4} {fmt:>4} {load:>8.3f} {load_min:>8.3f} {load / load_min:>6.2f} "
+                  f"{other:>10.3f} {save:>8.3f} {save_min:>8.3f} {save / save_min:>6.2f} {per:>16.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
