@@ -494,6 +494,22 @@ def test_planar_rings_need_the_normal_row():
     assert np.isfinite(acap.deformation_gradients(V, V[None], F, normal_weight=0.0)).all()
 
 
+def test_a_vertex_on_one_obtuse_triangle_is_named_with_the_reason():
+    """A fin: a triangle hung on an edge of a closed surface, its tip a vertex of degree 2. With the angle at one
+    base corner obtuse, the tip's edge opposite it gets no weight, one weighted edge and the normal do not
+    determine T, and the error says so in words (the count in the singular)."""
+    V, F = icosphere(1)
+    a, b = F[0, 0], F[0, 1]
+    mid, along = (V[a] + V[b]) / 2, V[b] - V[a]
+    tip = mid - 1.2 * along + 0.5 * V[a]          # past a: the angle at a is obtuse
+    fin = np.vstack([V, tip])
+    with pytest.raises(MeshError, match=rf"1 vertex has too few weighted edges .* vertex {len(V)} lies on a "
+                                        "single triangle"):
+        acap.rest_geometry(fin, np.vstack([F, [a, b, len(V)]]))
+    fair = np.vstack([V, mid + 0.5 * V[a]])          # an acute fin is fine
+    assert np.isfinite(acap.rest_geometry(fair, np.vstack([F, [a, b, len(V)]])).A_inv).all()
+
+
 def test_collapsed_frames_give_finite_features():
     V, F = icosphere(1)
     frames = np.stack([np.zeros_like(V), V * [1.0, 1.0, 0.0], V])  # a point, a flattened sphere, the rest

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import data_gen
+import meshae
 from meshae import analysis, cli, io, metrics, synthesis
 from meshae import model as mm
 
@@ -88,6 +89,44 @@ def test_fit_writes_model_codes_report_and_ranked_components(fitted, bar):
     assert not list(fitted.rglob(".*.tmp")) and not list(fitted.rglob("*.tmp.npz"))
 
 
+def test_fit_compares_the_model_with_the_mean_shape_and_warns_when_it_does_worse(capsys, fitted, bar, data_dir,
+                                                                                 tmp_path):
+    """report.json gives E_rms of the training shapes' mean shape (centroids removed) taken for every shape, the
+    error of a model that learnt nothing; a model above it is a warning on stderr and in the report."""
+    report = json.loads((fitted / "report.json").read_text())
+    train, test = np.array(report["train"]), np.array(report["test"])
+    centred = bar.frames - bar.frames.mean(axis=1, keepdims=True)
+    mean = centred[train].mean(axis=0)
+    for split, rows in (("train", train), ("test", test)):
+        expected = 1000 * np.sqrt(np.mean((centred[rows] - mean) ** 2))
+        assert report["e_rms_mean_shape"][split] == pytest.approx(expected, rel=1e-12)
+    for steps, worse in ((1, True), (2000, False)):   # untrained, and trained as the authors did
+        out = tmp_path / f"steps{steps}"
+        assert cli.main(["fit", str(data_dir), "-K", str(K), "--out", str(out), "--steps", str(steps),
+                         "--test-every", "3", "--no-baselines", "--quiet"]) == 0
+        err = capsys.readouterr().err
+        run = json.loads((out / "report.json").read_text())
+        assert (run["e_rms"]["train"] > run["e_rms_mean_shape"]["train"]) == worse, run["e_rms"]
+        assert ("worse than their mean shape" in err) == worse
+        assert any("worse than their mean shape" in w for w in run.get("warnings", [])) == worse
+
+
+def test_fit_names_the_file_of_a_frame_that_does_not_look_like_a_deformation(capsys, bar, tmp_path):
+    """A frame exported with its vertices in another order (same faces) is trained on, but said, by file name, once
+    (not again by meshae.fit, whose warning names frame indices for library users)."""
+    frames = bar.frames.copy()
+    frames[6] = frames[6][np.random.default_rng(0).permutation(bar.n_verts)]
+    io.save_sequence(tmp_path / "data", type(bar)("bar", bar.faces, bar.rest, frames))
+    with pytest.warns(meshae.sequence.SuspectFramesWarning, match=r"1 training frames .* frame 6: its median edge"):
+        meshae.fit(io.load_sequence(tmp_path / "data"), n_components=2, steps=1, progress=False)
+    assert cli.main(["fit", str(tmp_path / "data"), "-K", "2", "--out", str(tmp_path / "run"), "--steps", "5",
+                     "--no-baselines", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("frame_0006.obj: its median edge is") == 1 and "frame 6" not in err
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert any("frame_0006.obj: its median edge" in w for w in report["warnings"])
+
+
 def test_a_component_summary_reads_its_own_latent_entry():
     """In components.json each component gives the value of its own entry of the code (its index), whatever its
     rank (here rank 0 is latent dimension 2)."""
@@ -139,10 +178,10 @@ def test_fit_says_and_records_a_collapsed_network(capsys, monkeypatch, tmp_path,
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
                      "--no-baselines"]) == 0
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("meshae: warning:")]
-    assert len(lines) == 1 and "decodes every training shape to the same features" in lines[0]
-    report = json.loads((out / "report.json").read_text())
-    assert len(report["warnings"]) == 1 and report["warnings"][0].startswith("meshae.fit: after 3 steps")
+    lines = [line for line in capsys.readouterr().err.splitlines() if "decodes every training shape" in line]
+    assert len(lines) == 1 and lines[0].startswith("meshae: warning: meshae.fit: after 3 steps")
+    report = json.loads((out / "report.json").read_text())   # (3 steps also do worse than the mean shape: said too)
+    assert [w for w in report["warnings"] if "decodes every" in w][0].startswith("meshae.fit: after 3 steps")
 
 
 def test_fit_refuses_an_existing_output_unless_forced(capsys, fitted, data_dir):
@@ -261,6 +300,32 @@ def test_reconstruct_with_align_is_equivariant_under_rigid_motions(fitted, bar, 
     assert np.abs(plain - bar.frames[4]).max() < 10 * np.abs(bar.frames[4] - bar.frames[4].mean(0)).max()
 
 
+def test_reconstruct_aligns_by_default_when_the_model_was_fitted_with_align(capsys, fitted, bar, tmp_path):
+    """A model fitted with --align learnt shapes moved onto its reference; reconstruct does the same to its inputs
+    unless told --no-align (the README's two commands, as written, give the right shapes); a model fitted
+    without --align is not aligned by default."""
+    R, t = rotation(np.array([0.3, -1.0, 0.5]), 2.0), np.array([1.0, -2.0, 0.5])
+    moved = type(bar)("moved", bar.faces, bar.rest, bar.frames @ R.T + t)
+    io.save_sequence(tmp_path / "moved", moved)
+    run = tmp_path / "aligned_fit"
+    assert cli.main(["fit", str(tmp_path / "moved"), "-K", str(K), "--out", str(run), "--steps", "40", "--align",
+                     "--no-baselines", "--quiet"]) == 0
+    assert mm.Model.load(run / "model.npz").settings["align"] is True
+    assert mm.Model.load(fitted / "model.npz").settings["align"] is False
+    outputs = {}
+    for model, flags in ((run, []), (run, ["--align"]), (run, ["--no-align"]), (fitted, []), (fitted, ["--no-align"])):
+        out = tmp_path / f"out{len(outputs)}"
+        assert cli.main(["reconstruct", "--model", str(model), str(tmp_path / "moved"), "--out", str(out), *flags]) == 0
+        outputs[model.name, *flags] = io.load_sequence(out).frames
+    said = capsys.readouterr().err
+    assert said.count("as the model was fitted with --align") == 1
+    np.testing.assert_array_equal(outputs[run.name,], outputs[run.name, "--align"])
+    np.testing.assert_array_equal(outputs[fitted.name,], outputs[fitted.name, "--no-align"])
+    # 40 steps train little (measured: 81 against 299 unaligned); the unaligned inputs are not the shapes it learnt
+    assert metrics.e_rms(moved.frames, outputs[run.name,]) < 0.5 * metrics.e_rms(moved.frames,
+                                                                                 outputs[run.name, "--no-align"])
+
+
 def test_reconstruct_user_errors(capsys, fitted, data_dir, tmp_path):
     other = tmp_path / "other"
     io.save_sequence(other, data_gen.bumps(n_verts=200, n_frames=2))
@@ -354,6 +419,15 @@ def test_components_rerenders_the_gallery(fitted, tmp_path, capsys):
         np.testing.assert_array_equal(first[i], again[i])
     assert (out / "gallery.png").exists() and len(list(out.glob("rank*.png"))) == K
     run_user_error(capsys, ["components", "--model", str(fitted / "model.npz"), "--out", str(out)], "not empty")
+    # --force replaces the gallery; it never writes components among a sequence's frames
+    assert cli.main(["components", "--model", str(fitted / "model.npz"), "--out", str(out), "--quiet",
+                     "--force"]) == 0
+    frames = tmp_path / "frames"
+    io.save_sequence(frames, data_gen.twisting_bar(n_verts=200, n_frames=2))
+    before = sorted(p.name for p in frames.iterdir())
+    run_user_error(capsys, ["components", "--model", str(fitted / "model.npz"), "--out", str(frames), "--force"],
+                   "holds mesh files that are not components (frame_0000.obj, frame_0001.obj, rest.obj)")
+    assert sorted(p.name for p in frames.iterdir()) == before
 
 
 # --- pieces ---------------------------------------------------------------------------------------------------

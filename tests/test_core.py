@@ -152,6 +152,39 @@ def test_collapsed_to_a_point_is_judged_frame_by_frame():
     assert sequence.collapsed_to_a_point(frames[1]).shape == ()
 
 
+def test_edge_stretch_against_a_loop_over_edges():
+    ico = trimesh.creation.icosphere(1)
+    rest, faces = np.asarray(ico.vertices), np.asarray(ico.faces)
+    rng = np.random.default_rng(0)
+    frames = rest[None] * rng.uniform(0.5, 2.0, size=(70, 1, 3)) + rng.normal(scale=0.05, size=(70,) + rest.shape)
+    median, largest, vertex = sequence.edge_stretch(rest, frames, faces, block=16)   # blocks of unequal size
+    pairs = {tuple(sorted(e)) for f in faces.tolist() for e in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
+    for m in (0, 33, 69):
+        ratios = {(i, j): np.linalg.norm(frames[m, i] - frames[m, j]) / np.linalg.norm(rest[i] - rest[j])
+                  for i, j in pairs}
+        assert median[m] == pytest.approx(np.median(list(ratios.values())), rel=1e-12)
+        assert largest[m] == pytest.approx(max(ratios.values()), rel=1e-12)
+        assert any(vertex[m] in e and r == pytest.approx(largest[m], rel=1e-12) for e, r in ratios.items())
+
+
+def test_suspect_frames_are_scrambled_rescaled_or_glitched_ones_only():
+    ico = trimesh.creation.icosphere(2)
+    rest, faces = np.asarray(ico.vertices), np.asarray(ico.faces)
+    bent = rest * [1.0, 1.0, 1.5] + 0.3 * rest[:, :1] ** 2            # a smooth deformation: stretched 1.5x
+    scrambled = bent[np.random.default_rng(0).permutation(len(rest))]  # another vertex order, same faces
+    glitch = bent.copy()
+    glitch[7] = [1e6, 0, 0]
+    frames = np.stack([rest, bent, scrambled, 100 * bent, bent / 10, glitch])
+    why = sequence.suspect_frames(rest, frames, faces)
+    assert sorted(why) == [2, 3, 4, 5]
+    assert "another order" in why[2] and "other units" in why[3] and "times as long" in why[4]
+    assert "an edge at vertex 7" in why[5] and "thrown off" in why[5]
+    import data_gen
+    for name in ("twisting_bar", "articulated", "flag", "bumps"):                  # the course's data: none
+        seq = data_gen.dataset(name, n_verts=400, n_frames=20)
+        assert sequence.suspect_frames(seq.rest, seq.frames, seq.faces) == {}, name
+
+
 # --- selfcheck ----------------------------------------------------------------------------------
 
 def test_assert_matches_library_passes_equal_and_fails_different(capsys):

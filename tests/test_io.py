@@ -419,6 +419,28 @@ def test_a_bad_vertex_line_is_named(tmp_path, line, problem, which):
         mio.load_sequence(tmp_path)
 
 
+@pytest.mark.parametrize("edit, problem", [
+    (lambda lines, v: lines[:v[1]] + ["v -nan(ind) 1.#QNAN 0.5"] + lines[v[1] + 1:],
+     r"line \d+ \('v -nan\(ind\) 1\.#QNAN 0\.5'\) has a coordinate written as '1\.#QNAN', how Windows C libraries "
+     "print a NaN"),
+    (lambda lines, v: lines[:v[1]] + ["v 0.5 -1.#INF 2"] + lines[v[1] + 1:], r"line 2 .* written as '-1\.#INF'"),
+    (lambda lines, v: lines[:v[1]] + ["v -nan(ind) 0 0"] + lines[v[1] + 1:],
+     r"vertex 1 .* is not three numbers \(a NaN or an infinity"),
+    (lambda lines, v: lines[:v[-1]] + ["v 0.25"], r"vertex \d+ \('v 0\.25'\) has 1 coordinate; a vertex needs 3 "
+                                                  r"\(it is the file's last line: was the file cut short\?\)"),
+    (lambda lines, v: lines[:v[3]] + ["v 0.25 1"] + lines[v[3] + 1:],
+     r"vertex 3 \('v 0\.25 1'\) has 2 coordinates; a vertex needs 3$"),
+    (lambda lines, v: lines + ["f 1"], r"face \d+ has 1 vertex; a face needs at least 3 \(it is the file's last"),
+])
+def test_damaged_lines_are_named_with_what_probably_happened(tmp_path, edit, problem):
+    _two_frames(tmp_path)
+    lines = (tmp_path / "0001.obj").read_text().splitlines()
+    v = [i for i, t in enumerate(lines) if t.startswith("v ")]
+    (tmp_path / "0001.obj").write_text("\n".join(edit(lines, v)) + "\n")
+    with pytest.raises(MeshError, match=r"0001\.obj: " + problem):
+        mio.load_sequence(tmp_path)
+
+
 def test_a_broken_link_among_the_frames_is_named_not_skipped(tmp_path):
     _two_frames(tmp_path)
     (tmp_path / "0002.obj").symlink_to(tmp_path / "gone.obj")
@@ -575,6 +597,28 @@ def test_write_atomic_leaves_the_old_file_or_the_new_one_and_no_temporary(tmp_pa
     with pytest.raises(KeyboardInterrupt):
         mio.write_atomic(target, b"third")
     assert target.read_bytes() == b"second" and [p.name for p in target.parent.iterdir()] == ["report.json"]
+
+
+def test_written_files_get_the_permissions_of_a_plain_write(tmp_path):
+    """A result is as readable as any file the user writes (0666 less the umask; mkstemp's 0600 would hide it from
+    the group on a shared machine), and a replaced file keeps its own permissions."""
+    import os
+    import stat
+
+    saved = os.umask(0o022)
+    try:
+        fresh = mio.write_atomic(tmp_path / "report.json", b"{}")
+        seq = _sequence(n_frames=2, parts=True)
+        files = mio.save_sequence(tmp_path / "seq", seq)
+        assert stat.S_IMODE(fresh.stat().st_mode) == 0o644
+        assert {stat.S_IMODE(f.stat().st_mode) for f in files} == {0o644}
+        os.umask(0o077)
+        assert stat.S_IMODE(mio.write_atomic(tmp_path / "private.json", b"{}").stat().st_mode) == 0o600
+        fresh.chmod(0o640)
+        mio.write_atomic(fresh, b"[]")
+        assert stat.S_IMODE(fresh.stat().st_mode) == 0o640 and fresh.read_bytes() == b"[]"
+    finally:
+        os.umask(saved)
 
 
 def test_natural_order_numbers_runs_of_digits_by_value():

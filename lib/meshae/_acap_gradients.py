@@ -278,10 +278,17 @@ def rest_geometry(rest: np.ndarray, faces: np.ndarray, weights: str = DEFAULT_WE
     lam = np.abs(np.linalg.eigvalsh(A))
     bad = lam[:, 0] <= _MIN_CONDITION * lam[:, 2]
     if bad.any():
-        v = int(np.argmax(bad))
-        hint = "" if normal_weight > 0 else " (planar 1-rings need the normal row: normal_weight > 0)"
-        raise MeshError(f"rest mesh: {int(bad.sum())} vertices have a 1-ring that does not determine T "
-                        f"(singular normal matrix A_i), e.g. vertex {v}{hint}")
+        v, count = int(np.argmax(bad)), int(bad.sum())
+        if normal_weight <= 0:
+            hint = "; planar 1-rings need the normal row: normal_weight > 0"
+        elif degree[v] <= 2:
+            hint = (f"; vertex {v} lies on a single triangle (a fin or a dangling triangle), whose angle opposite "
+                    "one of its edges is too wide to give that edge a weight")
+        else:
+            hint = f"; its {degree[v]} edges carry almost no weight (needle or flat triangles around it)"
+        raise MeshError(f"rest mesh: {'1 vertex has' if count == 1 else f'{count} vertices have'} too few weighted "
+                        f"edges to determine its deformation gradient T (a singular normal matrix A_i), e.g. vertex "
+                        f"{v}{hint}")
     return RestGeometry(rest=rest, faces=faces, weights=weights, W=W, edges=edges, ring=ring, K=K, a=a,
                         normal_weight=float(normal_weight), normal_row=omega, rest_normals=normals,
                         rest_ring=rest_ring, A=A, A_inv=np.linalg.inv(A))

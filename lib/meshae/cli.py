@@ -25,9 +25,11 @@ as the reference shape r: Z_r = encode(reference mesh).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import json
 import os
+import re
 import sys
 import time
 import warnings
@@ -36,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeshError
+from .sequence import SuspectFramesWarning, suspect_frames
 
 #: Exit status for a user error (bad arguments or input) and for a training that diverged.
 USER_ERROR, FAILED = 2, 1
@@ -133,8 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, type=Path, help="a model.npz written by `meshae fit`")
     p.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob, or mesh files on the model's mesh")
     p.add_argument("--out", required=True, type=Path, metavar="DIR2", help="output folder")
-    p.add_argument("--align", action="store_true", help="align each input rigidly onto the model's reference "
-                   "before encoding (for a model fitted with --align); outputs are moved back")
+    p.add_argument("--align", action=argparse.BooleanOptionalAction, default=None, help="align each input "
+                   "rigidly onto the model's reference before encoding, and move the output back (default: as "
+                   "the model was fitted, with or without --align)")
     _common(p)
     p.set_defaults(run=cmd_reconstruct)
 
@@ -206,8 +210,8 @@ def cmd_fit(args) -> None:
     out = _check_fresh(args.out, args.force)
     started = time.perf_counter()
     seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
-    try:   # the rest mesh's faces and vertices, checked now and named by file, not later as "rest mesh"
-        acap.check_rest_mesh(seq.rest, seq.faces)
+    try:   # the rest mesh's faces, vertices and 1-rings, checked now and named by file, not later as "rest mesh"
+        acap.rest_geometry(seq.rest, seq.faces)
     except MeshError as err:
         raise MeshError(f"{io.rest_file(_data_arg(args.data), rest=args.reference)}: {err}") from None
     if args.align:
@@ -225,6 +229,11 @@ def cmd_fit(args) -> None:
         train, test = np.arange(n), np.arange(0)
     if len(train) < 2:
         raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
+    files = io.frame_files(_data_arg(args.data), rest=args.reference)
+    load_warnings = [f"meshae fit: {files[m]}: {why}; it is trained on as it is" for m, why in
+                     suspect_frames(seq.rest, seq.frames, seq.faces).items()]
+    for text in load_warnings:
+        print(f"meshae: warning: {text}", file=sys.stderr)
     loaded = time.perf_counter()
     _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
                f"K={args.components}, {args.steps} {args.optimizer} steps from the {args.init} start")
@@ -236,14 +245,25 @@ def cmd_fit(args) -> None:
     for w in caught:
         if w not in ours:   # other libraries' warnings pass through as they would have
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    fit_warnings = [str(w.message) for w in ours]
-    for text in fit_warnings:   # shown even with --quiet: the model may be useless
+    fit_warnings = load_warnings + [str(w.message) for w in ours   # suspect frames: said above, by file name
+                                    if not issubclass(w.category, SuspectFramesWarning)]
+    for text in fit_warnings[len(load_warnings):]:   # shown even with --quiet: the model may be useless
         print(f"meshae: warning: {_one_line(text)}", file=sys.stderr)
     trained = time.perf_counter()
+    # the model file remembers the alignment, so that reconstruct treats new shapes as the training shapes were
+    model = dataclasses.replace(model, settings={**model.settings, "align": bool(args.align)})
     codes = model.encode(seq.frames[train])
     error = {"train": metrics.e_rms(seq.frames[train], model.decode(codes))}
     if len(test):
         error["test"] = metrics.e_rms(seq.frames[test], model.reconstruct(seq.frames[test]))
+    mean_shape = _mean_shape_errors(seq, train, test)
+    if error["train"] > mean_shape["train"]:
+        fit_warnings.append(
+            f"meshae fit: the model reconstructs its training shapes worse than their mean shape does (E_rms "
+            f"{error['train']:.3g} against {mean_shape['train']:.3g}), so it describes them worse than no model at "
+            "all, and its components may mean nothing either. More --steps, --init pca or another K may help; "
+            "notebook 06 says why training can end there")
+        print(f"meshae: warning: {_one_line(fit_warnings[-1])}", file=sys.stderr)
     _save_model(model, codes, out)
     comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet)
     written = time.perf_counter()
@@ -255,7 +275,10 @@ def cmd_fit(args) -> None:
         "settings": model.settings,
         "loss": {k: {"first": float(v[0]), "last": float(v[-1]), "min": float(np.min(v))}
                  for k, v in model.history.items() if len(v)},
-        "e_rms": error, "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed",
+        "e_rms": error, "e_rms_mean_shape": mean_shape,
+        "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed, in the files' units "
+                      "(x 1000); e_rms_mean_shape: the same for the training shapes' mean shape taken for every shape, "
+                      "the error of a model that has learnt nothing",
         "seconds": {"load": loaded - started, "train": trained - loaded, "baselines": time.perf_counter() - written,
                     "total": time.perf_counter() - started},
         "components": [_component_summary(c) for c in comps],
@@ -266,12 +289,28 @@ def cmd_fit(args) -> None:
         report["warnings"] = fit_warnings
     _write_atomic(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
     test_text = f", held out {error['test']:.3f}" if "test" in error else ""
-    _say(args, f"fit: E_rms training {error['train']:.3f}{test_text}; wrote {out / MODEL_FILE}, {out / REPORT_FILE}"
-               f" and {len(comps)} components in {out / COMPONENTS_DIR} ({time.perf_counter() - started:.1f} s)")
+    dead = sum(c.distance == 0 for c in comps)
+    dead_text = f" ({dead} do nothing: their latent never moves)" if dead else ""
+    _say(args, f"fit: E_rms training {error['train']:.3f}{test_text} (the mean shape: {mean_shape['train']:.3f}"
+               f"{', held out ' + format(mean_shape['test'], '.3f') if 'test' in mean_shape else ''}; in the files' "
+               f"units x 1000); wrote {out / MODEL_FILE}, {out / REPORT_FILE} and {len(comps)} components{dead_text} "
+               f"in {out / COMPONENTS_DIR} ({time.perf_counter() - started:.1f} s)")
     if linear is not None:
         split, which = ("test", "held out") if "test" in error else ("train", "training")
         _say(args, f"fit: linear baselines at K={linear['n_components']}, E_rms {which}: PCA on positions "
                    f"{linear['pca_positions'][split]:.3f}, PCA on ACAP features {linear['pca_acap'][split]:.3f}")
+
+
+def _mean_shape_errors(seq, train, test) -> dict:
+    """E_rms of the training shapes' mean (centroids removed) taken as the reconstruction of every shape."""
+    from . import metrics
+
+    frames = seq.frames - seq.frames.mean(axis=1, keepdims=True)
+    mean = frames[train].mean(axis=0)
+    out = {"train": metrics.e_rms(frames[train], np.broadcast_to(mean, frames[train].shape))}
+    if len(test):
+        out["test"] = metrics.e_rms(frames[test], np.broadcast_to(mean, frames[test].shape))
+    return out
 
 
 def _baseline_errors(seq, train, test, n_components: int) -> dict:
@@ -304,6 +343,12 @@ def cmd_reconstruct(args) -> None:
     seq = io.load_sequence(paths)
     _check_model_mesh(model, seq.n_verts, seq.faces, paths[0])
     frames = seq.frames
+    aligned = bool(model.settings.get("align", False))
+    if args.align is None and aligned:
+        _say(args, "reconstruct: aligning each input onto the reference first, as the model was fitted with --align "
+                   "(--no-align skips this)")
+    if args.align is None:
+        args.align = aligned
     if args.align:
         rotation, shift = rigid_transforms(frames, model.rest)
         frames = np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
@@ -345,6 +390,14 @@ def cmd_components(args) -> None:
     model = _load_model(args.model)
     codes = _load_codes(model, args.model)
     out = _check_fresh(args.out, args.force)
+    if out.is_dir():   # --force replaces a gallery, never mixes one into a folder of frames
+        from . import io
+        others = sorted(p.name for p in out.iterdir() if p.suffix.lower() in io.MESH_EXTENSIONS
+                        and not re.fullmatch(r"rank\d+_dim\d+\.obj", p.name))
+        if others:
+            raise FileExistsError(f"{out} holds mesh files that are not components ({', '.join(others[:3])}"
+                                  f"{', ...' if len(others) > 3 else ''}); loaded as a sequence, the folder would take "
+                                  "the components for frames: write them to another folder")
     comps = _write_components(model, codes, out, args.quiet)
     _say(args, f"components: wrote {len(comps)} components to {out}")
 

@@ -38,6 +38,7 @@ import glob as _glob
 import io
 import os
 import re
+import stat
 import tempfile
 import zipfile
 from pathlib import Path
@@ -117,6 +118,11 @@ def load_sequence(path_or_paths, rest=None) -> MeshSequence:
         frames[m] = verts
     parts = _read_parts(parts_path, ref_verts.shape[0]) if parts_path is not None else {}
     return MeshSequence(name=name, faces=ref_faces, rest=ref_verts, frames=frames, parts=parts)
+
+
+def frame_files(path_or_paths, rest=None) -> list[Path]:
+    """The files :func:`load_sequence` reads as frames, in its order, for the same arguments (to name them)."""
+    return _resolve_inputs(path_or_paths, rest)[0]
 
 
 def rest_file(path_or_paths, rest=None) -> Path:
@@ -336,11 +342,13 @@ def _plain_obj(path: Path, data: bytes, known_faces=None):
     # and CR alone ends lines in files from classic Mac OS tools
     text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n").replace("\\\n", "")
     if "#" in text:   # a "# comment", whole-line or trailing, is not data
+        _refuse_windows_nonfinite(path, text)
         text = _OBJ_COMMENT.sub("", text)
     text = "\n" + text   # every line starts after a newline: a literal first character makes the search fast
     v_rests = _OBJ_V.findall(text)
-    verts = _obj_vertices(path, v_rests)
-    f_text = _OBJ_SLASHES.sub("", "\n".join(_OBJ_F.findall(text)))
+    f_rests = _OBJ_F.findall(text)
+    verts = _obj_vertices(path, v_rests, last_line=not f_rests)
+    f_text = _OBJ_SLASHES.sub("", "\n".join(f_rests))
     f_key = ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
     if known_faces is not None and f_key == known_faces:
         return f_key, None, verts, f_key
@@ -348,7 +356,9 @@ def _plain_obj(path: Path, data: bytes, known_faces=None):
     sizes = _tokens_per_line(f_text, n_faces)
     short = np.flatnonzero(sizes < 3)
     if short.size:
-        raise MeshError(f"{path}: face {int(short[0])} has {int(sizes[short[0]])} vertices; a face needs at least 3")
+        k, n = int(short[0]), int(sizes[short[0]])
+        raise MeshError(f"{path}: face {k} has {n} {'vertex' if n == 1 else 'vertices'}; a face needs at least 3"
+                        + (_CUT_SHORT if k == n_faces - 1 else ""))
     try:
         indices = _tokens(f_text).astype(np.int64)
     except ValueError as err:
@@ -388,18 +398,38 @@ def _tokens(text: str) -> np.ndarray:
     return np.array(_OBJ_TOKEN.findall(text), dtype=object)
 
 
-def _obj_vertices(path: Path, v_rests) -> np.ndarray:
+def _refuse_windows_nonfinite(path: Path, text: str) -> None:
+    """A NaN or infinity that a Windows C library printed (``1.#QNAN``, ``-1.#IND``, ``1.#INF``) starts with a
+    number and goes on with "#", which would otherwise be cut off as a comment, leaving a shorter line."""
+    for match in _WINDOWS_NONFINITE.finditer(text):   # starts with a literal "#": fast on a long text
+        if not re.search(r"\d\.?$", text[max(0, match.start() - 2):match.start()]):
+            continue   # "#INFO" in a comment
+        start = text.rfind("\n", 0, match.start()) + 1
+        end = text.find("\n", match.end())
+        line = text[start:end if end >= 0 else len(text)].strip()
+        word = re.split(r"[ \t]", text[start:match.end()])[-1]
+        raise MeshError(f"{path}: line {text.count(chr(10), 0, start) + 1} ('{line}') has a coordinate written as "
+                        f"'{word}', how Windows C libraries print a NaN or an infinity: the exporter wrote "
+                        "non-finite coordinates")
+
+
+_WINDOWS_NONFINITE = re.compile(r"#(?:QNAN|SNAN|IND|INF)\w*", flags=re.IGNORECASE)
+_CUT_SHORT = " (it is the file's last line: was the file cut short?)"
+
+
+def _obj_vertices(path: Path, v_rests, last_line: bool = False) -> np.ndarray:
     """The (V, 3) float64 positions of an OBJ's ``v`` lines, each of which must start with three numbers (x y z;
-    an optional w or colour after them is ignored, as trimesh does); the error names the first bad line."""
+    an optional w or colour after them is ignored, as trimesh does); the error names the first bad line.
+    ``last_line``: the last ``v`` line ends the file's data (no face follows), so a short one was cut short."""
     if not v_rests:
         return np.empty((0, 3))
     joined = "\n".join(v_rests)
     sizes = _tokens_per_line(joined, len(v_rests))
     short = np.flatnonzero(sizes < 3)
     if short.size:
-        i = int(short[0])
-        raise MeshError(f"{path}: vertex {i} ('v {v_rests[i].strip()}') has {int(sizes[i])} coordinates; a vertex "
-                        "needs 3")
+        i, n = int(short[0]), int(sizes[short[0]])
+        raise MeshError(f"{path}: vertex {i} ('v {v_rests[i].strip()}') has {n} coordinate{'' if n == 1 else 's'}; "
+                        "a vertex needs 3" + (_CUT_SHORT if last_line and i == len(v_rests) - 1 else ""))
     try:
         return _leading_xyz(joined, sizes)
     except ValueError:
@@ -407,7 +437,9 @@ def _obj_vertices(path: Path, v_rests) -> np.ndarray:
             try:
                 np.array(_OBJ_TOKEN.findall(rest)[:3], dtype=object).astype(np.float64)
             except ValueError:
-                raise MeshError(f"{path}: vertex {i} ('v {rest.strip()}') is not three numbers") from None
+                hint = (" (a NaN or an infinity, as a C library printed it: the exporter wrote non-finite "
+                        "coordinates)" if re.search(r"nan|inf", rest, flags=re.IGNORECASE) else "")
+                raise MeshError(f"{path}: vertex {i} ('v {rest.strip()}') is not three numbers{hint}") from None
         raise
 
 
@@ -637,12 +669,24 @@ def _check_targets(folder: Path, targets, overwrite: bool):
 def _write_temp(target: Path, data: bytes) -> Path:
     fd, temp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        os.fchmod(fd, _file_mode(target))   # mkstemp's 0600 would follow the file into place
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
     except BaseException:
         _remove_quietly(Path(temp))
         raise
     return Path(temp)
+
+
+def _file_mode(target: Path) -> int:
+    """The permissions ``target`` gets: those of the file it replaces, else what open() would give (0666 less the
+    umask), so that results on a shared machine are as readable as any file the user writes."""
+    try:
+        return stat.S_IMODE(target.stat().st_mode)
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def _remove_quietly(path: Path):

@@ -79,7 +79,7 @@ import optax
 
 from . import acap, conv, geodesic, io, sparsity
 from .errors import MeshError
-from .sequence import MeshSequence, collapsed_to_a_point
+from .sequence import MeshSequence, SuspectFramesWarning, collapsed_to_a_point, suspect_frames
 
 #: Channels per vertex of every convolution layer (the ACAP feature's 9; mu of Eq. 2 with the authors' layers).
 MU = 9
@@ -342,7 +342,8 @@ class Model:
     Attributes: ``rest`` (V, 3) and ``faces`` (F, 3) of the reference mesh; ``scaler`` (the
     :class:`meshae.acap.FeatureScaler` fitted on the training features); ``params`` (numpy float32 pytree, see
     :func:`init_params`); ``settings`` (dict: n_components, layers, weights, lambda1, lambda2, theta, d_min, d_max,
-    learning_rate, batch_size, seed, init_std, init, optimizer, steps); ``history`` (dict of (steps,) float64 arrays,
+    learning_rate, batch_size, seed, init_std, init, optimizer, steps; and ``align`` in a model that ``meshae fit``
+    wrote: whether its training shapes were rigidly aligned first); ``history`` (dict of (steps,) float64 arrays,
     one per :data:`LOSS_TERMS`, the loss before each update); ``train_seconds`` (the whole :func:`fit`) and ``timings``
     (seconds per phase: ``features``, ``geodesics``, ``compile``, ``training``); ``train_codes`` (N_train, K), the
     latent codes Z of the training shapes under the final parameters (what Sec. 5's component analysis takes its
@@ -702,8 +703,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     checkpoint of other data or other settings;
     :class:`DivergenceError` when the loss becomes non-finite (naming the step). Warns (RuntimeWarning) when
     the trained network decodes every training shape alike (:func:`decoded_spread` below
-    :data:`COLLAPSE_SPREAD`), a finite loss but a useless model, and when a training frame has every vertex at
-    one point (:func:`meshae.sequence.collapsed_to_a_point`).
+    :data:`COLLAPSE_SPREAD`), a finite loss but a useless model, when a training frame has every vertex at
+    one point (:func:`meshae.sequence.collapsed_to_a_point`), and when frames do not look like deformations of
+    the rest shape (:class:`meshae.sequence.SuspectFramesWarning`, :func:`meshae.sequence.suspect_frames`).
     """
     started = time.perf_counter()
     seq = _as_sequence(data)
@@ -823,6 +825,11 @@ def _training_features(seq: MeshSequence, features, weights: str) -> np.ndarray:
                       f"{collapsed[:5].tolist()}{' ...' if collapsed.size > 5 else ''}); their features carry no "
                       "rotation and stretch the scaler's range: drop them unless the collapse is meant",
                       RuntimeWarning, stacklevel=3)
+    suspect = suspect_frames(seq.rest, seq.frames, seq.faces)
+    if suspect:   # trained on as given, but a scrambled or glitched export is more likely than such a shape
+        warnings.warn(f"meshae.fit: {len(suspect)} training frames do not look like deformations of the rest shape: "
+                      + "; ".join(f"frame {m}: {why}" for m, why in list(suspect.items())[:3])
+                      + ("; ..." if len(suspect) > 3 else ""), SuspectFramesWarning, stacklevel=3)
     feats = acap.features(seq.rest, seq.frames, seq.faces, weights=weights) if features is None else features
     feats = _check_features(feats, seq.n_verts, "fit: training features")
     if len(feats) != seq.n_frames:

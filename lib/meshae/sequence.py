@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import mesh
 from .errors import MeshError
 
 
@@ -134,3 +135,56 @@ def collapsed_to_a_point(points: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     extent = np.ptp(points, axis=-2).max(axis=-1)
     return extent <= rtol * np.abs(points).max(axis=(-2, -1))
+
+
+#: A frame whose median edge is this many times longer, or shorter, than in the rest shape is suspect.
+SUSPECT_MEDIAN_STRETCH = 4.0
+#: So is a frame with an edge this many times its rest length.
+SUSPECT_LARGEST_STRETCH = 100.0
+
+
+class SuspectFramesWarning(RuntimeWarning):
+    """Frames that do not look like deformations of the rest shape (:func:`suspect_frames`)."""
+
+
+def edge_stretch(rest: np.ndarray, frames: np.ndarray, faces: np.ndarray, block: int = 64):
+    """How much each frame stretches the mesh's edges: ``(median (N,), largest (N,), vertex (N,))``.
+
+    Over the edges (i, j) of ``faces``, the ratio ``|p_m,i - p_m,j| / |p_rest,i - p_rest,j|`` of frame m: its
+    median, its largest value, and a vertex of the edge where it is largest. Computed ``block`` frames at a time
+    (an (N, E) array of ratios would be large for long sequences). A rest edge of length 0 counts as 1e-300.
+    """
+    rest, frames = np.asarray(rest, np.float64), np.asarray(frames, np.float64)
+    edges = mesh.edges(faces)
+    rest_len = np.maximum(np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1), 1e-300)
+    median, largest, vertex = (np.empty(len(frames)), np.empty(len(frames)), np.empty(len(frames), np.int64))
+    for start in range(0, len(frames), block):
+        f = frames[start:start + block]
+        ratio = np.linalg.norm(f[:, edges[:, 0]] - f[:, edges[:, 1]], axis=-1) / rest_len
+        worst = np.argmax(ratio, axis=1)
+        median[start:start + block] = np.median(ratio, axis=1)
+        largest[start:start + block] = ratio[np.arange(len(f)), worst]
+        vertex[start:start + block] = edges[worst, 0]
+    return median, largest, vertex
+
+
+def suspect_frames(rest: np.ndarray, frames: np.ndarray, faces: np.ndarray) -> dict:
+    """The frames that do not look like deformations of ``rest``: ``{frame index: why}`` (a sentence).
+
+    Suspect: a median edge :data:`SUSPECT_MEDIAN_STRETCH` times longer or shorter than at rest (the file's
+    vertices in another order, or the frame in other units), or an edge :data:`SUSPECT_LARGEST_STRETCH` times
+    its rest length (a vertex thrown off). Nothing is refused: such frames are finite and a deformation may be
+    meant; :func:`meshae.fit` and ``meshae fit`` warn. On data_gen's sequences the medians are 1.000 and the
+    largest stretch is 1.04 to 1.76 (6.2 on the flag with noise 0.6, its median 1.6).
+    """
+    median, largest, vertex = edge_stretch(rest, frames, faces)
+    why = {}
+    for m in np.flatnonzero((median > SUSPECT_MEDIAN_STRETCH) | (median < 1 / SUSPECT_MEDIAN_STRETCH)
+                            | (largest > SUSPECT_LARGEST_STRETCH)):
+        if not 1 / SUSPECT_MEDIAN_STRETCH <= median[m] <= SUSPECT_MEDIAN_STRETCH:
+            why[int(m)] = (f"its median edge is {median[m]:.3g} times as long as at rest (the vertices in another "
+                           "order, or other units?)")
+        else:
+            why[int(m)] = (f"an edge at vertex {vertex[m]} is {largest[m]:.3g} times as long as at rest (a vertex "
+                           "thrown off?)")
+    return why
