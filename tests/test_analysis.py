@@ -68,6 +68,19 @@ def test_the_representative_code_moves_one_entry_to_a_training_extreme(trained, 
         assert c.latent[c.index] == expected
 
 
+def test_a_latent_that_never_moves_is_a_component_of_distance_zero_at_the_min(trained):
+    """Both extremes of a constant latent are the reference itself: distance 0, the tie taken as "min", ranked
+    last (after every component that moves; among themselves by index)."""
+    model, codes = trained
+    still = codes.copy()
+    still[:, [1, 4]] = still[0, [1, 4]]
+    comps = analysis.components(model, codes=still)
+    dead = [c for c in comps if c.index in (1, 4)]
+    assert [c.index for c in comps[-2:]] == [1, 4]
+    assert all(c.distance == 0 and c.extreme == "min" and not c.strength.any() for c in dead)
+    np.testing.assert_array_equal(dead[0].latent, still[0])
+
+
 def test_ranked_strongest_first_with_consistent_fields(trained, comps):
     model, _ = trained
     assert [c.rank for c in comps] == list(range(len(comps)))

@@ -50,7 +50,9 @@ class Component:
     latent : (K,) float64, Z_ih: the reference's code with entry i at Z_i,min or Z_i,max.
     reference_latent : (K,) float64, Z_r.
     distance : float, ||X_hat - X_r|| (Frobenius over V x 9 scaled features) of the representative.
-    extreme : ``"min"`` or ``"max"``, which extreme of the training codes the representative uses.
+    extreme : ``"min"`` or ``"max"``, which extreme of the training codes the representative uses: the one
+        farther from the reference in decoded features, ``"min"`` when both are equally far (as for a component
+        whose latent never moves, where both are the reference itself and ``distance`` is 0).
     """
 
     index: int
