@@ -23,22 +23,13 @@ float32 result is the MB column. Earlier figures (benchmarks/conv.py --geodesic 
 from __future__ import annotations
 
 import argparse
-import time
 
 import igl
 import numpy as np
 from _meshes import fibonacci_sphere  # benchmarks/, on the path when run as a script
+from _timing import best_of
 
 from meshae import geodesic
-
-
-def best_of(repeats: int, fn, *args) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn(*args)
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def bare_libigl(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:

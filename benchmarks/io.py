@@ -39,24 +39,15 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from _timing import best_of  # benchmarks/, on the path when run as a script
 
 import data_gen
 from meshae import io
-
-
-def best_of(repeats: int, fn, *args) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn(*args)
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def load_floor(files, fmt: str, coordinate_texts) -> None:
