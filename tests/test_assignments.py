@@ -226,8 +226,11 @@ def test_cli_exit_codes_and_json_for_a_folder(generated, tmp_path, capsys):
     res = _cli(tmp_path / "missing.ipynb")
     assert res.returncode == 2 and "no such file" in res.stdout, (res.stdout, res.stderr)
     res = _cli(tmp_path / "bad.ipynb", ROOT / "notebooks" / "00_datasets.ipynb")
-    assert res.returncode == 2 and res.stdout.count("CANNOT GRADE") == 2, (res.stdout, res.stderr)
-    assert "not a readable notebook" in res.stdout and "no exercises" in res.stdout
+    assert res.returncode == 2 and res.stdout.count("CANNOT GRADE") == 1, (res.stdout, res.stderr)
+    assert "not a readable notebook" in res.stdout and "00_datasets.ipynb: no exercises, nothing to grade" in res.stdout
+    # the handed-out folder comes back whole: its notebooks without exercises are no error
+    res = _cli(ROOT / "notebooks" / "00_datasets.ipynb", ROOT / "notebooks" / "10_control_points.ipynb")
+    assert res.returncode == 0 and "2 without exercises (nothing to grade)" in res.stdout, res.stdout
     subs = tmp_path / "submissions"
     name = "08_synthesis.ipynb"
     for who, src in (("alice", ROOT / "notebooks" / name), ("bob", out / name)):
@@ -246,6 +249,60 @@ def test_cli_exit_codes_and_json_for_a_folder(generated, tmp_path, capsys):
     assert res.returncode == 2 and doc["count"] == 3 and doc["mean_percent"] == 50.0, res.stdout
     assert grade.main([str(subs / "alice" / name), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["percent"] == 100.0
+
+
+def test_an_exercise_that_lost_its_tag_or_its_cell_still_counts(generated, tmp_path):
+    """The score counts the exercises the course notebook holds (by its number), not the tags a submission kept:
+    a function whose cell lost its tag is graded where it is, a deleted one scores 0 out of the same total."""
+    out, _ = generated
+    name = "01_deformation_gradient.ipynb"
+    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "polar")
+    cell = next(c for c in nb["cells"] if asg.exercise_of(c) == "polar")
+    cell["metadata"]["tags"] = []                                     # rewritten in a fresh cell, say
+    asg.set_cell_source(cell, "\n".join(ln for ln in asg.cell_source(cell).splitlines() if "SOLUTION" not in ln))
+    asg.write_notebook(nb, tmp_path / "untagged" / name)
+    r = grade.grade_notebook(tmp_path / "untagged" / name)
+    by = {e["exercise"]: e for e in r["exercises"]}
+    assert r["max_score"] == 2 and r["score"] == 1 and by["polar"]["passed"], r
+    assert "no cell is tagged exercise:polar: graded the function polar" in by["polar"]["message"]
+    nb["cells"].remove(cell)                                          # deleted
+    asg.write_notebook(nb, tmp_path / "deleted" / name)
+    r = grade.grade_notebook(tmp_path / "deleted" / name)
+    by = {e["exercise"]: e for e in r["exercises"]}
+    assert r["max_score"] == 2 and r["score"] == 0 and by["polar"]["status"] == "missing"
+    assert "no function polar" in by["polar"]["message"] and "was the exercise deleted" in by["polar"]["message"]
+    (tmp_path / "broken" / name).parent.mkdir()
+    (tmp_path / "broken" / name).write_text("{not json")
+    assert grade.grade_notebook(tmp_path / "broken" / name)["max_score"] == 2   # what it was worth
+
+
+def test_a_loop_at_the_top_of_an_exercise_cell_fails_that_exercise_only(generated, tmp_path, monkeypatch):
+    """A cell that never finishes defining is stopped after the definitions' time limit (twice --timeout, at
+    least SETUP_TIMEOUT_MIN), named, and charged to its own exercise; the other exercise is still graded."""
+    monkeypatch.setattr(grade, "SETUP_TIMEOUT_MIN", 2.0)
+    out, _ = generated
+    name = "05_sparsity_weights.ipynb"
+    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "omega")
+    for c in nb["cells"]:
+        if asg.exercise_of(c) == "support_weights":
+            asg.set_cell_source(c, "while True:\n    pass\n" + asg.cell_source(c))
+    asg.write_notebook(nb, tmp_path / name)
+    r = grade.grade_notebook(tmp_path / name, timeout=1)
+    by = {e["exercise"]: e for e in r["exercises"]}
+    assert by["omega"]["passed"] and r["score"] == 1, by["omega"]
+    assert by["support_weights"]["status"] == "missing", by["support_weights"]
+    assert "the exercise:support_weights cell (cell" in by["support_weights"]["message"]
+    assert "did not finish within 2 s" in by["support_weights"]["message"]
+
+
+def test_assignments_never_write_over_the_solution_notebooks(tmp_path):
+    src = tmp_path / "course"
+    src.mkdir()
+    name = "01_deformation_gradient.ipynb"
+    (src / name).write_bytes((ROOT / "notebooks" / name).read_bytes())
+    before = (src / name).read_bytes()
+    assert asg.main(["--out", str(src), str(src / name)]) == 2
+    assert (src / name).read_bytes() == before and sorted(p.name for p in src.iterdir()) == [name]
 
 
 def test_a_generated_student_notebook_executes_top_to_bottom(generated, monkeypatch):

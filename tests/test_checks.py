@@ -311,3 +311,30 @@ def test_the_float64_eq1_of_the_checks_is_the_library_convolution():
     x = np.random.default_rng(0).normal(size=(2, len(verts), 4))
     np.testing.assert_allclose(checks._eq1_float64(params, faces, x), checks._conv_reference(params, faces, x),
                                rtol=1e-5, atol=1e-5)
+
+
+def test_a_name_defined_outside_the_exercise_cell_gets_a_hint():
+    def support_weights(d, d_min=0.2, d_max=0.4):
+        return np.clip((np.asarray(d) - d_min) / (d_max - d_min), 0, 1) * EPS  # noqa: F821
+
+    report = checks.run_exercise("support_weights", support_weights)
+    messages = [c["message"] for c in report["checks"]]
+    assert all("NameError" in m and "define what the function uses inside its exercise cell" in m for m in messages)
+
+
+def test_the_loss_check_names_the_wrong_term_not_only_the_total():
+    def loss_terms(*args, **kwargs):
+        terms = dict(mm.loss_terms(*args, **kwargs))
+        terms["reconstruction"] = terms["reconstruction"] / 100      # a mean where a sum is meant
+        terms["total"] = terms["reconstruction"] + 0.5 * terms["omega"] + 0.5 * terms["z_penalty"]
+        return terms
+
+    report = checks.run_exercise("loss", loss_terms)
+    assert not report["passed"] and report["checks"][0]["message"].startswith("reconstruction")
+
+
+def test_a_cell_that_stopped_after_defining_the_function_is_said_beside_the_grade():
+    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: np.asarray(
+        sparsity.support_weights(d, d_min, d_max)), "cell 12 did not finish within 30 s")
+    assert report["passed"]
+    assert report["message"] == "its cell did not run to the end: cell 12 did not finish within 30 s"

@@ -357,9 +357,14 @@ def generate_assignments(sources, out_dir) -> list[dict]:
     Also writes ``out_dir/exercises.json`` (notebook -> exercises and points) for a learning-management system.
     """
     out_dir = Path(out_dir)
+    sources = [Path(p) for p in sources]
+    for path in sources:   # checked before anything is written: a student version must never replace a solution
+        target = out_dir / path.name
+        if target.exists() and target.resolve() in {q.resolve() for q in sources}:
+            raise NotebookError(f"{target}: is a solution notebook given as input; writing its student version "
+                                "there would blank its solutions: choose another --out folder")
     manifest = []
     for path in sources:
-        path = Path(path)
         nb = read_notebook(path)
         missing = missing_tags(nb)
         if missing:

@@ -506,7 +506,7 @@ def _loss_compare(candidate, what, **hyper):
         raise CheckFailed(f"loss_terms must return a dict with the keys {list(mm.LOSS_TERMS)}",
                           expected=list(mm.LOSS_TERMS), obtained=type(obtained).__name__ if not isinstance(
                               obtained, dict) else sorted(obtained))
-    for key in mm.LOSS_TERMS:
+    for key in sorted(mm.LOSS_TERMS, key=lambda k: k == "total"):   # the parts first: they say which is wrong
         assert_close(float(obtained[key]), float(expected[key]), f"{key} {what}", rtol=2e-5, atol=1e-6)
 
 
@@ -733,7 +733,10 @@ def run_exercise(name: str, candidate, setup_error: str | None = None) -> dict:
                                      "'# YOUR CODE HERE' and the raise with your code)")
                 entry["message"] = "not run: the exercise is open"
                 break
-            entry["message"] = f"{ex.function} raised {type(err).__name__}: {err}"[:400] + _where(err)
+            hint = (" (the grader runs only a notebook's imports, functions and classes, and its exercise cells "
+                    "whole: define what the function uses inside its exercise cell)" if isinstance(err, NameError)
+                    else "")
+            entry["message"] = f"{ex.function} raised {type(err).__name__}: {err}"[:400] + _where(err) + hint
             continue
         entry["passed"] = True
     report["passed"] = bool(report["checks"]) and all(c["passed"] for c in report["checks"])
@@ -742,4 +745,7 @@ def run_exercise(name: str, candidate, setup_error: str | None = None) -> dict:
     elif report["status"] == "failed":
         bad = [c for c in report["checks"] if not c["passed"]]
         report["message"] = f"{len(bad)} of {len(ex.checks)} checks failed"
+    if setup_error is not None:   # the function was defined, but its cell stopped after (or raised): say so
+        report["message"] = (f"{report['message']}; " if report["message"] else "") + \
+            f"its cell did not run to the end: {setup_error}"
     return report

@@ -6,15 +6,20 @@ registers; ``python3`` where it is missing), and runs in it only what the exerci
 
 1. every top-level ``import``, ``def`` and ``class`` of the notebook's code cells, in order (cheap: no data is
    loaded, nothing is trained; a definition that fails is skipped);
-2. the exercise cells themselves, whole (they hold definitions only);
+2. the exercise cells themselves, whole (they hold definitions only); each cell of steps 1 and 2 runs with a
+   time limit (twice ``--timeout``, at least :data:`SETUP_TIMEOUT_MIN`), and one that runs past it is stopped
+   and charged, by name, to its exercise alone;
 3. for each exercise, the checks of :data:`meshae.checks.EXERCISES` on the student's function, through
    :func:`meshae.checks.run_exercise`, with a time limit per exercise (``--timeout``, default 60 s). An exercise that
    runs past it is interrupted (the kernel is restarted if it does not stop) and reported as timed out.
 
 It prints, per exercise, passed or failed and, on failure, which check with the expected and obtained values
 and the tolerance; ``--json`` prints a machine-readable report instead (one object for one notebook, or
-``{"submissions": [...]}`` for several or a folder). Exit status: 0 when every exercise of every submission
-passes, 1 when one fails, 2 when a submission cannot be read (missing file, not a notebook, no exercises).
+``{"submissions": [...]}`` for several or a folder). The score of a course notebook counts the exercises the
+registry gives its number (``01_...``), so an exercise whose tag or cell a student lost still counts (its function
+is graded wherever it is defined); a notebook without exercises (00, 09, 10 of a returned assignment folder) is
+"nothing to grade", not an error. Exit status: 0 when every exercise of every submission passes, 1 when one fails,
+2 when a submission cannot be read (missing file, not a notebook).
 Grading one notebook takes seconds: the kernel's start and ``import meshae`` dominate.
 
 The convention a notebook follows (the same in :mod:`meshae.assignments` and the README's "For instructors"):
@@ -42,17 +47,20 @@ import argparse
 import ast
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 from . import assignments as asg
 
 DEFAULT_TIMEOUT = 60.0
-SETUP_TIMEOUT = 120.0
+#: The notebook's definitions get twice the exercises' time limit (the imports take most of it), at least this.
+SETUP_TIMEOUT_MIN = 30.0
 #: ``ast.parse`` is not thread-safe in CPython 3.11 (gh-106905): notebooks graded in parallel parse one at a time,
 #: and every parse of this module (``ast.parse``, ``ast.literal_eval``) holds this lock. One outside it failed a
 #: CI run with "AST constructor recursion depth mismatch" (2026-12-15).
@@ -93,18 +101,21 @@ def grading_blocks(nb: dict) -> list[tuple[str, str, str | None]]:
     for i, cell in enumerate(nb["cells"]):
         if cell.get("cell_type") != "code":
             continue
-        if i in by_cell:
-            blocks.append((f"<exercise cell {i}>", _transform(asg.cell_source(cell)), by_cell[i]))
+        if i in by_cell:   # labels name cells as a reader counts them, from 1
+            blocks.append((f"<the exercise:{by_cell[i]} cell (cell {i + 1})>", _transform(asg.cell_source(cell)),
+                           by_cell[i]))
         else:
             code = _definitions(asg.cell_source(cell))
             if code.strip():
-                blocks.append((f"<definitions of cell {i}>", code, None))
+                blocks.append((f"<definitions of cell {i + 1}>", code, None))
     return blocks
 
 
 _SETUP = """
 _meshae_setup_errors = {}
 def _meshae_run_block(_label, _code, _exercise):
+    import linecache
+    linecache.cache[_label] = (len(_code), None, _code.splitlines(True), _label)   # tracebacks quote the line
     try:
         exec(compile(_code, _label, "exec"), globals())
     except Exception as _err:
@@ -173,8 +184,30 @@ def grading_kernel(preferred: str | None = None) -> str:
 # --- grading ------------------------------------------------------------------------------------------------
 
 def _unreadable(path: Path, message: str) -> dict:
-    return {"notebook": str(path), "readable": False, "error": message, "score": 0, "max_score": 0,
-            "percent": 0.0, "passed": False, "exercises": [], "seconds": 0.0}
+    return {"notebook": str(path), "readable": False, "skipped": False, "error": message, "score": 0,
+            "max_score": len(expected_exercises(path)), "percent": 0.0, "passed": False, "exercises": [],
+            "seconds": 0.0}
+
+
+def _nothing_to_grade(path: Path) -> dict:
+    return {"notebook": str(path), "readable": True, "skipped": True, "error": None, "score": 0, "max_score": 0,
+            "percent": 0.0, "passed": True, "exercises": [], "seconds": 0.0}
+
+
+def expected_exercises(path) -> list[str]:
+    """The exercises of :data:`meshae.checks.EXERCISES` that the course notebook ``path`` holds, known from its
+    number (``01_....ipynb``): the score counts them whether or not the submission still tags them."""
+    from .checks import EXERCISES
+
+    number = re.match(r"(\d\d)_", Path(path).name)
+    return [] if number is None else [n for n, e in EXERCISES.items() if e.notebook == number.group(1)]
+
+
+@dataclass(frozen=True)
+class _Untagged:
+    """An expected exercise that no cell of the submission is tagged with: its function is graded if it is there."""
+
+    name: str
 
 
 def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = None) -> dict:
@@ -190,10 +223,12 @@ def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = 
             blocks = grading_blocks(nb)
     except asg.NotebookError as err:
         return _unreadable(path, str(err))
-    if not found:
-        return _unreadable(path, f"{path}: no exercises (no cell tagged '{asg.EXERCISE_TAG}NAME')")
+    expected = expected_exercises(path)
+    untagged = [_Untagged(n) for n in expected if n not in {e.name for e in found}]
+    if not found and not untagged:   # a notebook of the course without exercises (00, 09, 10)
+        return _nothing_to_grade(path)
     results = []
-    known = [e for e in found if e.name in EXERCISES]
+    known = [e for e in found if e.name in EXERCISES] + untagged
     for e in found:
         if e.name not in EXERCISES:
             results.append({"exercise": e.name, "function": e.function, "passed": False, "status": "error",
@@ -205,28 +240,55 @@ def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = 
             results += _run_in_kernel(k, blocks, known, EXERCISES, timeout)
         finally:
             k.close()
-    order = {e.name: n for n, e in enumerate(found)}
+    for r in results:
+        if r["exercise"] in {u.name for u in untagged}:
+            r["message"] = (f"{r['message']}; " if r["message"] else "") + (
+                f"no cell is tagged {asg.EXERCISE_TAG}{r['exercise']}" + (" (was the exercise deleted?)"
+                if r["status"] == "missing" else f": graded the function {r['function']} found in the notebook"))
+    order = {name: n for n, name in enumerate(expected + [e.name for e in found if e.name not in expected])}
     results.sort(key=lambda r: order[r["exercise"]])
     score = sum(1 for r in results if r["passed"])
-    return {"notebook": str(path), "readable": True, "error": None, "score": score, "max_score": len(results),
+    return {"notebook": str(path), "readable": True, "skipped": False, "error": None, "score": score,
+            "max_score": len(results),
             "percent": round(100.0 * score / len(results), 1), "passed": score == len(results),
             "exercises": results, "seconds": round(time.perf_counter() - start, 2)}
 
 
-def _setup(k: _Kernel, blocks) -> str | None:
-    program = _SETUP + "".join(f"_meshae_run_block({label!r}, {code!r}, {ex!r})\n" for label, code, ex in blocks)
-    try:
-        content = k.execute(program, SETUP_TIMEOUT)
-    except TimeoutError:
-        return f"the notebook's definitions did not finish within {SETUP_TIMEOUT:g} s"
-    if content.get("status") != "ok":
-        return f"the notebook's definitions failed: {content.get('ename')}: {content.get('evalue')}"
-    return None
+def _setup(k: _Kernel, blocks, timeout: float) -> str | None:
+    """Run the blocks one by one; a block past the time limit is stopped and named to the exercise it belongs to
+    (its other exercises still graded). None, or why nothing can be graded."""
+    limit = max(SETUP_TIMEOUT_MIN, 2 * timeout)
+    hung = {}   # block index -> message; after a kernel restart everything else is run again
+    while True:
+        restarted = False
+        for i, (label, code, ex) in enumerate([("<setup>", _SETUP, None)] + list(blocks)):
+            if i in hung:
+                if ex is not None:
+                    k.execute(f"_meshae_setup_errors[{ex!r}] = {hung[i]!r}", limit)
+                continue
+            program = code if i == 0 else f"_meshae_run_block({label!r}, {code!r}, {ex!r})"
+            try:
+                content = k.execute(program, limit)
+            except TimeoutError:
+                hung[i] = (f"{label.strip('<>')} did not finish within {limit:g} s: a loop or a long computation at "
+                           "the top level of the cell?")
+                if i == 0:
+                    return f"the grader's setup did not finish within {limit:g} s"
+                if getattr(k, "restarted", False):
+                    restarted = True
+                    break
+                if ex is not None:
+                    k.execute(f"_meshae_setup_errors[{ex!r}] = {hung[i]!r}", limit)
+                continue
+            if content.get("status") != "ok":
+                return f"the notebook's definitions failed: {content.get('ename')}: {content.get('evalue')}"
+        if not restarted:
+            return None
 
 
 def _run_in_kernel(k: _Kernel, blocks, found, registry, timeout) -> list[dict]:
     results = []
-    failure = _setup(k, blocks)
+    failure = _setup(k, blocks, timeout)
     for e in found:
         function = registry[e.name].function
         t0 = time.perf_counter()
@@ -242,7 +304,7 @@ def _run_in_kernel(k: _Kernel, blocks, found, registry, timeout) -> list[dict]:
                             "message": f"stopped after the time limit of {timeout:g} s (an endless loop, or far "
                                        "too slow for the small test meshes)", "checks": []})
             if getattr(k, "restarted", False):
-                failure = _setup(k, blocks)
+                failure = _setup(k, blocks, timeout)
             continue
         expr = content.get("user_expressions", {}).get("r", {})
         if content.get("status") != "ok" or expr.get("status") != "ok":
@@ -266,6 +328,8 @@ def format_report(report: dict) -> str:
     name = report["notebook"]
     if not report["readable"]:
         return f"{name}: CANNOT GRADE: {report['error']}"
+    if report["skipped"]:
+        return f"{name}: no exercises, nothing to grade"
     out = [f"{name}: {report['score']}/{report['max_score']} exercises passed ({report['percent']:g}%) "
            f"[{report['seconds']:.1f} s]"]
     for r in report["exercises"]:
@@ -315,26 +379,35 @@ def main(argv=None) -> int:
         print(f"meshae.grade: {err}", file=sys.stderr)
         return 2
 
+    done = []
+
     def one(p):
         report = grade_notebook(p, timeout=args.timeout, kernel=args.kernel)
-        if not args.json:
-            print(format_report(report), flush=True)
+        done.append(p)
+        if len(paths) > 1:   # progress, in the order they finish; the reports follow in the order given
+            print(f"meshae.grade: {len(done)}/{len(paths)} graded ({p}, {report['seconds']:.1f} s)", file=sys.stderr,
+                  flush=True)
         return report
 
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         reports = list(pool.map(one, paths))
     several = len(paths) > 1 or any(Path(p).is_dir() for p in args.paths)
+    if not args.json:
+        for report in reports:
+            print(format_report(report), flush=True)
     if args.json:
         if several:
-            graded = [r for r in reports if r["readable"]]
+            graded = [r for r in reports if r["readable"] and not r["skipped"]]
             doc = {"submissions": reports, "count": len(reports),
                    "mean_percent": round(sum(r["percent"] for r in graded) / len(graded), 1) if graded else 0.0}
         else:
             doc = reports[0]
         print(json.dumps(doc, indent=1))
     elif several:
-        print(f"{len(reports)} notebooks: {sum(r['passed'] for r in reports)} fully passed, "
-              f"{sum(not r['readable'] for r in reports)} could not be graded")
+        skipped = sum(r["skipped"] for r in reports)
+        print(f"{len(reports)} notebooks: {sum(r['passed'] and not r['skipped'] for r in reports)} fully passed, "
+              f"{sum(not r['readable'] for r in reports)} could not be graded"
+              + (f", {skipped} without exercises (nothing to grade)" if skipped else ""))
     if any(not r["readable"] for r in reports):
         return 2
     return 0 if all(r["passed"] for r in reports) else 1
