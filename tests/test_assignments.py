@@ -260,11 +260,13 @@ def test_an_exercise_that_lost_its_tag_or_its_cell_still_counts(generated, tmp_p
     cell = next(c for c in nb["cells"] if asg.exercise_of(c) == "polar")
     cell["metadata"]["tags"] = []                                     # rewritten in a fresh cell, say
     asg.set_cell_source(cell, "\n".join(ln for ln in asg.cell_source(cell).splitlines() if "SOLUTION" not in ln))
-    asg.write_notebook(nb, tmp_path / "untagged" / name)
-    r = grade.grade_notebook(tmp_path / "untagged" / name)
-    by = {e["exercise"]: e for e in r["exercises"]}
-    assert r["max_score"] == 2 and r["score"] == 1 and by["polar"]["passed"], r
-    assert "no cell is tagged exercise:polar: graded the function polar" in by["polar"]["message"]
+    for renamed in (name, "alice_homework_1.ipynb"):                 # an LMS may rename the file
+        asg.write_notebook(nb, tmp_path / "untagged" / renamed)
+        r = grade.grade_notebook(tmp_path / "untagged" / renamed)
+        by = {e["exercise"]: e for e in r["exercises"]}
+        assert r["max_score"] == 2 and r["score"] == 1 and by["polar"]["passed"], r
+        assert "no cell is tagged exercise:polar: graded the function polar" in by["polar"]["message"]
+        assert "PASSED  polar  (polar): no cell is tagged" in grade.format_report(r)
     nb["cells"].remove(cell)                                          # deleted
     asg.write_notebook(nb, tmp_path / "deleted" / name)
     r = grade.grade_notebook(tmp_path / "deleted" / name)

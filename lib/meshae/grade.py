@@ -194,13 +194,17 @@ def _nothing_to_grade(path: Path) -> dict:
             "percent": 0.0, "passed": True, "exercises": [], "seconds": 0.0}
 
 
-def expected_exercises(path) -> list[str]:
-    """The exercises of :data:`meshae.checks.EXERCISES` that the course notebook ``path`` holds, known from its
-    number (``01_....ipynb``): the score counts them whether or not the submission still tags them."""
+def expected_exercises(path, found=()) -> list[str]:
+    """The exercises of :data:`meshae.checks.EXERCISES` that the course notebook ``path`` holds: those of its
+    number (``01_....ipynb``) and of the notebook any of its tagged exercises ``found`` belongs to (an LMS may
+    rename the file). The score counts them whether or not the submission still tags them."""
     from .checks import EXERCISES
 
+    numbers = {EXERCISES[e.name].notebook for e in found if e.name in EXERCISES}
     number = re.match(r"(\d\d)_", Path(path).name)
-    return [] if number is None else [n for n, e in EXERCISES.items() if e.notebook == number.group(1)]
+    if number is not None:
+        numbers.add(number.group(1))
+    return [n for n, e in EXERCISES.items() if e.notebook in numbers]
 
 
 @dataclass(frozen=True)
@@ -223,7 +227,7 @@ def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = 
             blocks = grading_blocks(nb)
     except asg.NotebookError as err:
         return _unreadable(path, str(err))
-    expected = expected_exercises(path)
+    expected = expected_exercises(path, found)
     untagged = [_Untagged(n) for n in expected if n not in {e.name for e in found}]
     if not found and not untagged:   # a notebook of the course without exercises (00, 09, 10)
         return _nothing_to_grade(path)
@@ -334,7 +338,7 @@ def format_report(report: dict) -> str:
            f"[{report['seconds']:.1f} s]"]
     for r in report["exercises"]:
         if r["passed"]:
-            out.append(f"  PASSED  {r['exercise']}  ({r['function']})")
+            out.append(f"  PASSED  {r['exercise']}  ({r['function']})" + (f": {r['message']}" if r["message"] else ""))
             continue
         out.append(f"  FAILED  {r['exercise']}  ({r['function']}): {r['message']}")
         for c in r.get("checks", []):
