@@ -58,11 +58,11 @@ assignments: install
 	rm -rf assignments
 	$(PY) -m meshae.assignments --out assignments notebooks
 
-# Grade a folder of submissions: make grade SUBMISSIONS=path/to/folder (writes grades.json).
+# Grade a folder of submissions: make grade SUBMISSIONS=path/to/folder (writes grades.json and grades.csv).
 SUBMISSIONS ?= submissions
 grade: install
-	$(PY) -m meshae.grade $(SUBMISSIONS) --json --jobs 2 > grades.json; status=$$?; \
-	  echo "grades.json written (exit status $$status)"; [ $$status -ne 2 ]
+	$(PY) -m meshae.grade $(SUBMISSIONS) --json --csv grades.csv --jobs 2 > grades.json; status=$$?; \
+	  echo "grades.json and grades.csv written (exit status $$status)"; [ $$status -ne 2 ]
 
 clean:
 	rm -rf $(BUILD) .pytest_cache .ruff_cache

@@ -7,6 +7,7 @@ nothing of a solution region reaches the student files.
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -215,6 +216,17 @@ def test_a_wrong_answer_reports_the_check_expected_and_obtained(generated, tmp_p
     assert "tolerance:" in text
 
 
+def test_one_exception_in_every_check_is_printed_once():
+    boom = "polar raised TypeError: bad operand (in polar, <cell> line 3: return T @ 2)"
+    report = {"notebook": "01.ipynb", "readable": True, "skipped": False, "score": 0, "max_score": 1,
+              "percent": 0.0, "seconds": 1.0, "exercises": [
+                  {"exercise": "polar", "function": "polar", "passed": False, "message": "3 of 3 checks failed",
+                   "checks": [{"check": n, "passed": False, "message": boom, "expected": None, "obtained": None,
+                               "tolerance": None} for n in ("a", "b", "c")]}]}
+    text = grade.format_report(report)
+    assert text.count(boom) == 1 and text.count("the same error") == 2 and "check 'c': the same error" in text
+
+
 def _cli(*args, cwd=ROOT):
     return subprocess.run([sys.executable, "-m", "meshae.grade", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, timeout=300)
@@ -305,6 +317,63 @@ def test_assignments_never_write_over_the_solution_notebooks(tmp_path):
     before = (src / name).read_bytes()
     assert asg.main(["--out", str(src), str(src / name)]) == 2
     assert (src / name).read_bytes() == before and sorted(p.name for p in src.iterdir()) == [name]
+    # a second batch into the same folder keeps the first listed in exercises.json
+    hw = tmp_path / "hw"
+    asg.generate_assignments([src / name], hw)
+    asg.generate_assignments([ROOT / "notebooks" / "05_sparsity_weights.ipynb"], hw)
+    listed = json.loads((hw / "exercises.json").read_text())
+    assert [(e["notebook"], e["max_score"]) for e in listed] == [(name, 2), ("05_sparsity_weights.ipynb", 2)]
+
+
+def test_a_class_folder_gives_a_gradebook_and_totals_per_student(generated, tmp_path):
+    """--csv: one row per notebook, the student being the sub-folder; the JSON sums each student's notebooks;
+    --expect adds what a student did not hand in as a zero of its points; an earlier gradebook is replaced, any
+    other file at that path refused before grading."""
+    out, _ = generated
+    subs = tmp_path / "class"
+    for who, folder, name in (("alice", ROOT / "notebooks", "08_synthesis.ipynb"),
+                              ("alice", out, "05_sparsity_weights.ipynb"), ("bob", out, "08_synthesis.ipynb")):
+        (subs / who).mkdir(parents=True, exist_ok=True)
+        (subs / who / name).write_bytes((folder / name).read_bytes())
+    (subs / "bob" / "00_datasets.ipynb").write_bytes((out / "00_datasets.ipynb").read_bytes())
+    (subs / "carol").mkdir()
+    (subs / "carol" / "01_deformation_gradient.ipynb").write_text("{not json")
+    manifest = tmp_path / "exercises.json"
+    manifest.write_text(json.dumps([{"notebook": "00_datasets.ipynb", "exercises": [], "max_score": 0},
+                                    {"notebook": "05_sparsity_weights.ipynb", "exercises": ["a", "b"], "max_score": 2},
+                                    {"notebook": "08_synthesis.ipynb", "exercises": ["c"], "max_score": 1}]))
+    book = tmp_path / "grades.csv"
+    res = _cli(subs, "--json", "--csv", book, "--expect", manifest, "--jobs", "2")
+    assert res.returncode == 2, res.stderr                                        # carol's file
+    assert "5/5 graded" in res.stderr                                             # progress while it runs
+    rows = list(csv.DictReader(book.read_text().splitlines()))
+    got = {(r["student"], r["notebook"]): (r["score"], r["max_score"], r["status"], r["failed"]) for r in rows}
+    assert got == {("alice", "05_sparsity_weights.ipynb"): ("0", "2", "failed", "support_weights omega"),
+                   ("alice", "08_synthesis.ipynb"): ("1", "1", "passed", ""),
+                   ("bob", "00_datasets.ipynb"): ("0", "0", "nothing to grade", ""),
+                   ("bob", "08_synthesis.ipynb"): ("0", "1", "failed", "synthesis_code"),
+                   ("bob", "05_sparsity_weights.ipynb"): ("0", "2", "not submitted", ""),
+                   ("carol", "01_deformation_gradient.ipynb"): ("0", "2", "cannot grade", ""),
+                   ("carol", "05_sparsity_weights.ipynb"): ("0", "2", "not submitted", ""),
+                   ("carol", "08_synthesis.ipynb"): ("0", "1", "not submitted", "")}, got
+    assert "not a readable notebook" in next(r["error"] for r in rows if r["status"] == "cannot grade")
+    doc = json.loads(res.stdout)
+    assert doc["students"] == {"alice": {"score": 1, "max_score": 3, "notebooks": 2},
+                               "bob": {"score": 0, "max_score": 3, "notebooks": 3},
+                               "carol": {"score": 0, "max_score": 5, "notebooks": 3}}
+    text = _cli(subs / "alice", "--csv", book, "--expect", manifest)
+    assert text.returncode == 1 and len(book.read_text().splitlines()) == 3           # replaced: alice's two rows
+    (tmp_path / "mine.csv").write_text("my own notes\n")
+    res = _cli(subs / "alice", "--csv", tmp_path / "mine.csv")
+    assert res.returncode == 2 and "not a gradebook that meshae.grade wrote" in res.stderr
+    assert (tmp_path / "mine.csv").read_text() == "my own notes\n" and "graded" not in res.stderr   # refused first
+
+
+def test_a_missing_notebook_is_said_as_not_submitted():
+    reports = [{"notebook": "bob/08_synthesis.ipynb", "student": "bob", "score": 1, "max_score": 1}]
+    (missing,) = grade._not_submitted(reports, {"08_synthesis.ipynb": 1, "05_sparsity_weights.ipynb": 2})
+    assert missing["notebook"] == "bob/05_sparsity_weights.ipynb" and missing["max_score"] == 2
+    assert grade.format_report(missing) == "bob/05_sparsity_weights.ipynb: NOT SUBMITTED: 0/2 exercises"
 
 
 def test_a_generated_student_notebook_executes_top_to_bottom(generated, monkeypatch):

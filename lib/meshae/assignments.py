@@ -375,8 +375,21 @@ def generate_assignments(sources, out_dir) -> list[dict]:
         write_notebook(student, out_dir / path.name)
         found = exercises(nb, str(path))
         manifest.append({"notebook": path.name, "exercises": [e.name for e in found], "max_score": len(found)})
-    (out_dir / "exercises.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    from .io import write_atomic
+    write_atomic(out_dir / "exercises.json", (json.dumps(_merged(out_dir, manifest), indent=1) + "\n").encode())
     return manifest
+
+
+def _merged(out_dir: Path, manifest: list[dict]) -> list[dict]:
+    """``manifest`` with the entries of an earlier ``exercises.json`` in ``out_dir`` for notebooks still there and
+    not written again (a second batch of notebooks added to a folder keeps the first batch listed)."""
+    try:
+        earlier = json.loads((out_dir / "exercises.json").read_text(encoding="utf-8"))
+        kept = [e for e in earlier if isinstance(e, dict) and (out_dir / str(e.get("notebook"))).is_file()]
+    except (OSError, ValueError, TypeError):
+        kept = []
+    written = {e["notebook"] for e in manifest}
+    return sorted([e for e in kept if e["notebook"] not in written] + manifest, key=lambda e: e["notebook"])
 
 
 # --- the cell magic that student notebooks load ----------------------------------------------------------------

@@ -334,6 +334,8 @@ def format_report(report: dict) -> str:
         return f"{name}: CANNOT GRADE: {report['error']}"
     if report["skipped"]:
         return f"{name}: no exercises, nothing to grade"
+    if report.get("submitted") is False:
+        return f"{name}: NOT SUBMITTED: 0/{report['max_score']} exercises"
     out = [f"{name}: {report['score']}/{report['max_score']} exercises passed ({report['percent']:g}%) "
            f"[{report['seconds']:.1f} s]"]
     for r in report["exercises"]:
@@ -341,9 +343,14 @@ def format_report(report: dict) -> str:
             out.append(f"  PASSED  {r['exercise']}  ({r['function']})" + (f": {r['message']}" if r["message"] else ""))
             continue
         out.append(f"  FAILED  {r['exercise']}  ({r['function']}): {r['message']}")
+        said = set()
         for c in r.get("checks", []):
             if c["passed"] or c["message"].startswith("not run"):
                 continue
+            if c.get("expected") is None and c["message"] in said:   # the same exception: said once
+                out.append(f"      check '{c['check']}': the same error")
+                continue
+            said.add(c["message"])
             out.append(f"      check '{c['check']}': {c['message']}")
             if c.get("expected") is not None:
                 out.append(f"        expected:  {c['expected']}")
@@ -353,13 +360,89 @@ def format_report(report: dict) -> str:
     return "\n".join(out)
 
 
-def _submissions(paths) -> list[Path]:
+def _submissions(paths) -> list[tuple[Path, str]]:
+    """(notebook, student) for every notebook to grade; the student is the folder below a given folder that holds
+    it (``submissions/alice/01_x.ipynb`` -> ``alice``), "" for a notebook given by itself or at the top."""
     out = []
     for p in map(Path, paths):
         if p.is_dir():
-            out += sorted(q for q in p.rglob("*.ipynb") if ".ipynb_checkpoints" not in q.parts)
+            out += [(q, q.parent.relative_to(p).as_posix() if q.parent != p else "")
+                    for q in sorted(p.rglob("*.ipynb")) if ".ipynb_checkpoints" not in q.parts]
         else:
-            out.append(p)
+            out.append((p, ""))
+    return out
+
+
+#: The columns of ``--csv``: one row per notebook, for a gradebook.
+CSV_COLUMNS = ("student", "notebook", "score", "max_score", "percent", "status", "failed", "error")
+
+
+def gradebook_rows(reports) -> list[dict]:
+    """The ``--csv`` rows of graded reports (each with its ``student``): status is passed, failed, nothing to
+    grade or cannot grade; ``failed`` lists the exercises not passed."""
+    rows = []
+    for r in reports:
+        status = ("cannot grade" if not r["readable"] else "nothing to grade" if r["skipped"] else
+                  "not submitted" if r.get("submitted") is False else "passed" if r["passed"] else "failed")
+        rows.append({"student": r.get("student", ""), "notebook": Path(r["notebook"]).name, "score": r["score"],
+                     "max_score": r["max_score"], "percent": r["percent"], "status": status,
+                     "failed": " ".join(e["exercise"] for e in r["exercises"] if not e["passed"]),
+                     "error": r["error"] or ""})
+    return rows
+
+
+def _check_csv_target(path: Path) -> None:
+    """An earlier gradebook may be replaced; any other file at ``path`` is refused (it may be the instructor's)."""
+    header = ",".join(CSV_COLUMNS)
+    if path.exists() and (not path.is_file() or path.read_text(errors="replace").split("\n", 1)[0].strip() != header):
+        raise FileExistsError(f"{path} exists and is not a gradebook that meshae.grade wrote; choose another --csv")
+
+
+def _write_csv(path: Path, rows) -> None:
+    """The gradebook (:data:`CSV_COLUMNS`), written through a temporary file."""
+    import csv
+    import io as _io
+
+    from .io import write_atomic
+
+    _check_csv_target(path)
+    buffer = _io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(path, buffer.getvalue().encode())
+
+
+def _read_manifest(path: Path) -> dict:
+    """{notebook file name: max_score} of an ``exercises.json``, for the notebooks that have exercises."""
+    entries = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(entries, list) or not all(isinstance(e, dict) and "notebook" in e for e in entries):
+        raise ValueError("not an exercises.json written by meshae.assignments (a list of {notebook, exercises, "
+                         "max_score})")
+    return {str(e["notebook"]): int(e.get("max_score", 0)) for e in entries if int(e.get("max_score", 0)) > 0}
+
+
+def _not_submitted(reports, manifest: dict) -> list[dict]:
+    """A zero report for every notebook of ``manifest`` that a student (a sub-folder, or the top) did not hand in."""
+    handed = {}
+    for r in reports:
+        handed.setdefault(r.get("student", ""), set()).add(Path(r["notebook"]).name)
+    return [{"notebook": f"{student}/{name}" if student else name, "student": student, "readable": True,
+             "skipped": False, "submitted": False, "error": "not submitted", "score": 0, "max_score": points,
+             "percent": 0.0, "passed": False, "exercises": [], "seconds": 0.0}
+            for student, names in sorted(handed.items()) for name, points in sorted(manifest.items())
+            if name not in names]
+
+
+def _students(reports) -> dict:
+    """Per student (of a class folder): the sum of scores and of maximum scores over their notebooks."""
+    out = {}
+    for r in reports:
+        if r.get("student"):
+            s = out.setdefault(r["student"], {"score": 0, "max_score": 0, "notebooks": 0})
+            s["score"] += r["score"]
+            s["max_score"] += r["max_score"]
+            s["notebooks"] += 1
     return out
 
 
@@ -372,8 +455,25 @@ def main(argv=None) -> int:
                         help=f"seconds per exercise (default {DEFAULT_TIMEOUT:g})")
     parser.add_argument("--jobs", type=int, default=1, help="notebooks graded in parallel (default 1)")
     parser.add_argument("--kernel", default=None, help="Jupyter kernel name (default: meshae, else python3)")
+    parser.add_argument("--csv", type=Path, metavar="FILE", help="also write a gradebook: one row per notebook "
+                        f"({', '.join(CSV_COLUMNS)})")
+    parser.add_argument("--expect", type=Path, metavar="EXERCISES_JSON", help="the assignment's exercises.json "
+                        "(written by meshae.assignments): a notebook with exercises that a student's folder lacks is "
+                        "reported as not submitted, 0 of its points")
     args = parser.parse_args(argv)
-    paths = _submissions(args.paths)
+    try:
+        manifest = _read_manifest(args.expect) if args.expect is not None else None
+    except (OSError, ValueError) as err:
+        print(f"meshae.grade: --expect {args.expect}: {err}", file=sys.stderr)
+        return 2
+    submissions = _submissions(args.paths)
+    paths = [p for p, _ in submissions]
+    if args.csv is not None:   # checked before grading, which may take minutes
+        try:
+            _check_csv_target(args.csv)
+        except FileExistsError as err:
+            print(f"meshae.grade: {err}", file=sys.stderr)
+            return 2
     if not paths:
         print(f"meshae.grade: no notebooks in {' '.join(args.paths)}", file=sys.stderr)
         return 2
@@ -395,7 +495,17 @@ def main(argv=None) -> int:
 
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         reports = list(pool.map(one, paths))
-    several = len(paths) > 1 or any(Path(p).is_dir() for p in args.paths)
+    for report, (_, student) in zip(reports, submissions):
+        report["student"] = student
+    if manifest is not None:
+        reports += _not_submitted(reports, manifest)
+    if args.csv is not None:
+        try:
+            _write_csv(args.csv, gradebook_rows(reports))
+        except (OSError, FileExistsError) as err:
+            print(f"meshae.grade: {err}", file=sys.stderr)
+            return 2
+    several = len(reports) > 1 or any(Path(p).is_dir() for p in args.paths)
     if not args.json:
         for report in reports:
             print(format_report(report), flush=True)
@@ -403,15 +513,18 @@ def main(argv=None) -> int:
         if several:
             graded = [r for r in reports if r["readable"] and not r["skipped"]]
             doc = {"submissions": reports, "count": len(reports),
-                   "mean_percent": round(sum(r["percent"] for r in graded) / len(graded), 1) if graded else 0.0}
+                   "mean_percent": round(sum(r["percent"] for r in graded) / len(graded), 1) if graded else 0.0,
+                   "students": _students(reports)}
         else:
             doc = reports[0]
         print(json.dumps(doc, indent=1))
     elif several:
         skipped = sum(r["skipped"] for r in reports)
+        missing = sum(r.get("submitted") is False for r in reports)
         print(f"{len(reports)} notebooks: {sum(r['passed'] and not r['skipped'] for r in reports)} fully passed, "
               f"{sum(not r['readable'] for r in reports)} could not be graded"
-              + (f", {skipped} without exercises (nothing to grade)" if skipped else ""))
+              + (f", {skipped} without exercises (nothing to grade)" if skipped else "")
+              + (f", {missing} not submitted" if missing else ""))
     if any(not r["readable"] for r in reports):
         return 2
     return 0 if all(r["passed"] for r in reports) else 1
