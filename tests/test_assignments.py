@@ -216,6 +216,28 @@ def test_a_wrong_answer_reports_the_check_expected_and_obtained(generated, tmp_p
     assert "tolerance:" in text
 
 
+def test_the_grader_helpers_on_their_own(tmp_path):
+    assert grade.setup_limit(60) == 120 and grade.setup_limit(5) == grade.SETUP_TIMEOUT_MIN == 30
+    assert grade.expected_exercises("01_deformation_gradient.ipynb") == ["deformation_gradients", "polar"]
+    assert grade.expected_exercises("alice_2024_01.ipynb") == []                 # no course number at the start
+    assert grade.expected_exercises("x.ipynb", [asg.ExerciseCell("omega", 0, "omega")]) == ["support_weights",
+                                                                                           "omega"]
+    bad = tmp_path / "bad.json"
+    for text in ('{"notebook": "01.ipynb"}', '["01.ipynb"]'):
+        bad.write_text(text)
+        with pytest.raises(ValueError, match="not an exercises.json"):
+            grade._read_manifest(bad)
+        assert grade.main([str(ROOT / "notebooks" / "00_datasets.ipynb"), "--expect", str(bad)]) == 2
+    with pytest.raises(FileExistsError):
+        grade._check_csv_target(tmp_path)                                       # a folder: refused up front
+    crlf = tmp_path / "old.csv"
+    crlf.write_bytes((",".join(grade.CSV_COLUMNS) + "\r\n").encode())
+    grade._check_csv_target(crlf)                                               # an earlier gradebook, CRLF
+    reports = [{"notebook": "01.ipynb", "student": "", "score": 1, "max_score": 2},
+               {"notebook": "a/01.ipynb", "student": "a", "score": 2, "max_score": 2}]
+    assert grade._students(reports) == {"a": {"score": 2, "max_score": 2, "notebooks": 1}}
+
+
 def test_one_exception_in_every_check_is_printed_once():
     boom = "polar raised TypeError: bad operand (in polar, <cell> line 3: return T @ 2)"
     report = {"notebook": "01.ipynb", "readable": True, "skipped": False, "score": 0, "max_score": 1,
@@ -279,6 +301,13 @@ def test_an_exercise_that_lost_its_tag_or_its_cell_still_counts(generated, tmp_p
         assert r["max_score"] == 2 and r["score"] == 1 and by["polar"]["passed"], r
         assert "no cell is tagged exercise:polar: graded the function polar" in by["polar"]["message"]
         assert "PASSED  polar  (polar): no cell is tagged" in grade.format_report(r)
+    for c in nb["cells"]:                                              # every tag lost (an editor that drops them)
+        if asg.exercise_of(c) == "deformation_gradients":
+            c["metadata"]["tags"] = []
+            asg.set_cell_source(c, "\n".join(ln for ln in asg.cell_source(c).splitlines() if "SOLUTION" not in ln))
+    asg.write_notebook(nb, tmp_path / "bare" / name)
+    r = grade.grade_notebook(tmp_path / "bare" / name)
+    assert not r["skipped"] and r["max_score"] == 2 and r["score"] == 1 and not r["passed"], r
     nb["cells"].remove(cell)                                          # deleted
     asg.write_notebook(nb, tmp_path / "deleted" / name)
     r = grade.grade_notebook(tmp_path / "deleted" / name)
@@ -309,7 +338,7 @@ def test_a_loop_at_the_top_of_an_exercise_cell_fails_that_exercise_only(generate
     assert "did not finish within 2 s" in by["support_weights"]["message"]
 
 
-def test_assignments_never_write_over_the_solution_notebooks(tmp_path):
+def test_assignments_never_write_over_the_solution_notebooks(tmp_path, monkeypatch):
     src = tmp_path / "course"
     src.mkdir()
     name = "01_deformation_gradient.ipynb"
@@ -317,12 +346,23 @@ def test_assignments_never_write_over_the_solution_notebooks(tmp_path):
     before = (src / name).read_bytes()
     assert asg.main(["--out", str(src), str(src / name)]) == 2
     assert (src / name).read_bytes() == before and sorted(p.name for p in src.iterdir()) == [name]
-    # a second batch into the same folder keeps the first listed in exercises.json
+    monkeypatch.chdir(src)                                             # the same file, spelt another way
+    assert asg.main(["--out", ".", str((src / name).resolve())]) == 2 and (src / name).read_bytes() == before
+    # a second batch into the same folder keeps the first listed in exercises.json, once, while it is there
     hw = tmp_path / "hw"
+    five = ROOT / "notebooks" / "05_sparsity_weights.ipynb"
     asg.generate_assignments([src / name], hw)
-    asg.generate_assignments([ROOT / "notebooks" / "05_sparsity_weights.ipynb"], hw)
+    asg.generate_assignments([five], hw)
+    asg.generate_assignments([five], hw)
     listed = json.loads((hw / "exercises.json").read_text())
     assert [(e["notebook"], e["max_score"]) for e in listed] == [(name, 2), ("05_sparsity_weights.ipynb", 2)]
+    (hw / name).unlink()
+    (hw / "exercises.json").write_text(json.dumps(listed))
+    asg.generate_assignments([five], hw)
+    assert [e["notebook"] for e in json.loads((hw / "exercises.json").read_text())] == [five.name]
+    (hw / "exercises.json").write_text("{broken")
+    asg.generate_assignments([five], hw)                               # an unreadable manifest is rewritten
+    assert [e["notebook"] for e in json.loads((hw / "exercises.json").read_text())] == [five.name]
 
 
 def test_a_class_folder_gives_a_gradebook_and_totals_per_student(generated, tmp_path):

@@ -320,6 +320,8 @@ def test_a_name_defined_outside_the_exercise_cell_gets_a_hint():
     report = checks.run_exercise("support_weights", support_weights)
     messages = [c["message"] for c in report["checks"]]
     assert all("NameError" in m and "define what the function uses inside its exercise cell" in m for m in messages)
+    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: d + "x")   # a TypeError
+    assert all("inside its exercise cell" not in c["message"] for c in report["checks"])
 
 
 def test_the_loss_check_names_the_wrong_term_not_only_the_total():
@@ -338,3 +340,8 @@ def test_a_cell_that_stopped_after_defining_the_function_is_said_beside_the_grad
         sparsity.support_weights(d, d_min, d_max)), "cell 12 did not finish within 30 s")
     assert report["passed"]
     assert report["message"] == "its cell did not run to the end: cell 12 did not finish within 30 s"
+
+
+def test_a_failed_exercise_whose_cell_stopped_early_keeps_its_count():
+    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: np.zeros_like(d), "cell 3 hung")
+    assert report["message"].startswith("2 of 2 checks failed; its cell did not run to the end: cell 3 hung")

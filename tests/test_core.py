@@ -177,7 +177,15 @@ def test_suspect_frames_are_scrambled_rescaled_or_glitched_ones_only():
     frames = np.stack([rest, bent, scrambled, 100 * bent, bent / 10, glitch])
     why = sequence.suspect_frames(rest, frames, faces)
     assert sorted(why) == [2, 3, 4, 5]
-    assert "another order" in why[2] and "other units" in why[3] and "times as long" in why[4]
+    assert "another order" in why[2] and "other units" in why[3] and "median edge is 0.1" in why[4]
+    assert "other units" in why[4]                                     # shrunk: its median, not one edge
+    # the thresholds: a median stretch of 3 or an edge 50 times its length pass, 5 and 200 do not
+    shortest = min(np.linalg.norm(rest[7] - rest[j]) for f in faces for j in f if 7 in f and j != 7)
+    spike, far = rest.copy(), rest.copy()
+    spike[7] += 49.0 * shortest * rest[7]                              # out along the normal: its shortest edge
+    far[7] += 199.0 * shortest * rest[7]                               # becomes ~49 and ~199 times as long
+    verdict = sequence.suspect_frames(rest, np.stack([3 * rest, 5 * rest, spike, far]), faces)
+    assert sorted(verdict) == [1, 3], verdict
     assert "an edge at vertex 7" in why[5] and "thrown off" in why[5]
     import data_gen
     for name in ("twisting_bar", "articulated", "flag", "bumps"):                  # the course's data: none

@@ -441,6 +441,46 @@ def test_damaged_lines_are_named_with_what_probably_happened(tmp_path, edit, pro
         mio.load_sequence(tmp_path)
 
 
+def test_windows_nonfinite_spellings_are_found_on_vertex_lines_only(tmp_path):
+    """'-1.#IND' is refused with its explanation; '#INFO' in a comment, even after a number, is only a comment."""
+    seq = _two_frames(tmp_path)
+    lines = (tmp_path / "0001.obj").read_text().splitlines()
+    (tmp_path / "0001.obj").write_text("\n".join(["# v1.#INFO exported by tool 2.#INFO"] + lines) + "\n")
+    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames, seq.frames)
+    for spelling in ("-1.#IND", "1.#inf", "1#QNAN"):
+        v = [i for i, t in enumerate(lines) if t.startswith("v ")][2]
+        edited = lines[:v] + [f"v 0.5 {spelling} 2"] + lines[v + 1:]
+        (tmp_path / "0001.obj").write_text("\n".join(edited) + "\n")
+        with pytest.raises(MeshError, match=f"written as '{re.escape(spelling)}', how Windows"):
+            mio.load_sequence(tmp_path)
+
+
+def test_a_no_break_space_inside_a_number_is_refused_not_split(tmp_path):
+    _two_frames(tmp_path)
+    lines = (tmp_path / "0001.obj").read_text().splitlines()
+    v = [i for i, t in enumerate(lines) if t.startswith("v ")][1]
+    (tmp_path / "0001.obj").write_text("\n".join(lines[:v] + ["v 1\u00a05 0 0"] + lines[v + 1:]) + "\n")
+    with pytest.raises(MeshError, match=r"vertex 1 .* is not three numbers"):
+        mio.load_sequence(tmp_path)
+
+
+def test_a_later_frame_with_the_faces_but_no_vertices_is_named(tmp_path):
+    _two_frames(tmp_path)
+    faces = [t for t in (tmp_path / "0001.obj").read_text().splitlines() if t.startswith("f ")]
+    (tmp_path / "0001.obj").write_text("\n".join(faces) + "\n")
+    with pytest.raises(MeshError, match=r"0001\.obj: no vertices"):
+        mio.load_sequence(tmp_path)
+
+
+def test_frame_files_are_the_frames_in_load_order(tmp_path):
+    seq = _sequence(n_frames=1, parts=False)
+    for name in ("f10.obj", "f2.obj", "f1.obj", "rest.obj"):
+        mio.save_mesh(tmp_path / name, seq.rest, seq.faces)
+    assert [p.name for p in mio.frame_files(tmp_path)] == ["f1.obj", "f2.obj", "f10.obj"]
+    given = [tmp_path / "f10.obj", tmp_path / "f1.obj"]
+    assert mio.frame_files(given) == given                             # a list keeps its order
+
+
 def test_a_broken_link_among_the_frames_is_named_not_skipped(tmp_path):
     _two_frames(tmp_path)
     (tmp_path / "0002.obj").symlink_to(tmp_path / "gone.obj")

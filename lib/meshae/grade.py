@@ -258,10 +258,16 @@ def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = 
             "exercises": results, "seconds": round(time.perf_counter() - start, 2)}
 
 
+def setup_limit(timeout: float) -> float:
+    """Seconds each cell of the notebook's definitions may take: twice the exercises' ``timeout`` (the imports take
+    most of it), at least :data:`SETUP_TIMEOUT_MIN`."""
+    return max(SETUP_TIMEOUT_MIN, 2 * timeout)
+
+
 def _setup(k: _Kernel, blocks, timeout: float) -> str | None:
     """Run the blocks one by one; a block past the time limit is stopped and named to the exercise it belongs to
     (its other exercises still graded). None, or why nothing can be graded."""
-    limit = max(SETUP_TIMEOUT_MIN, 2 * timeout)
+    limit = setup_limit(timeout)
     hung = {}   # block index -> message; after a kernel restart everything else is run again
     while True:
         restarted = False

@@ -402,9 +402,10 @@ def _refuse_windows_nonfinite(path: Path, text: str) -> None:
     """A NaN or infinity that a Windows C library printed (``1.#QNAN``, ``-1.#IND``, ``1.#INF``) starts with a
     number and goes on with "#", which would otherwise be cut off as a comment, leaving a shorter line."""
     for match in _WINDOWS_NONFINITE.finditer(text):   # starts with a literal "#": fast on a long text
-        if not re.search(r"\d\.?$", text[max(0, match.start() - 2):match.start()]):
-            continue   # "#INFO" in a comment
         start = text.rfind("\n", 0, match.start()) + 1
+        before = text[start:match.start()]
+        if "#" in before or not re.match(r"[ \t]*v[ \t].*\d\.?$", before):
+            continue   # in a comment ("# v1.#INFO"), or not on a vertex line
         end = text.find("\n", match.end())
         line = text[start:end if end >= 0 else len(text)].strip()
         word = re.split(r"[ \t]", text[start:match.end()])[-1]
