@@ -256,6 +256,16 @@ def test_off_frames_read_exactly_in_every_layout(tmp_path, header, colour):
     np.testing.assert_array_equal(back.faces, seq.faces)
 
 
+def test_a_nan_in_a_later_off_frame_is_named_by_its_file(tmp_path):
+    seq = _sequence(n_frames=2, parts=False)
+    (tmp_path / "0.off").write_text(_off_text(seq.frames[0], seq.faces))
+    bad = seq.frames[1].copy()
+    bad[4, 1] = np.nan
+    (tmp_path / "1.off").write_text(_off_text(bad, seq.faces))
+    with pytest.raises(MeshError, match=r"1\.off: non-finite coordinates at vertices \[4\]"):
+        mio.load_sequence(tmp_path)
+
+
 def test_off_frames_with_other_faces_or_an_unread_layout_go_through_trimesh(tmp_path, monkeypatch):
     seq = _sequence(n_frames=2, parts=False)
     (tmp_path / "0.off").write_text(_off_text(seq.frames[0], seq.faces))
@@ -431,6 +441,10 @@ def test_a_bad_vertex_line_is_named(tmp_path, line, problem, which):
     (lambda lines, v: lines[:v[3]] + ["v 0.25 1"] + lines[v[3] + 1:],
      r"vertex 3 \('v 0\.25 1'\) has 2 coordinates; a vertex needs 3$"),
     (lambda lines, v: lines + ["f 1"], r"face \d+ has 1 vertex; a face needs at least 3 \(it is the file's last"),
+    (lambda lines, v: lines[:v[-1]] + ["v 0.25 1"] + lines[v[-1] + 1:],     # the last v line, faces after it
+     r"vertex \d+ \('v 0\.25 1'\) has 2 coordinates; a vertex needs 3$"),
+    (lambda lines, v: lines[:v[1]] + ["v -NAN(IND) 0 0"] + lines[v[1] + 1:],
+     r"vertex 1 .* is not three numbers \(a NaN or an infinity"),
 ])
 def test_damaged_lines_are_named_with_what_probably_happened(tmp_path, edit, problem):
     _two_frames(tmp_path)
