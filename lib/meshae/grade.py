@@ -244,8 +244,9 @@ def grade_notebook(path, timeout: float = DEFAULT_TIMEOUT, kernel: str | None = 
             results += _run_in_kernel(k, blocks, known, EXERCISES, timeout)
         finally:
             k.close()
+    untagged_names = {u.name for u in untagged}
     for r in results:
-        if r["exercise"] in {u.name for u in untagged}:
+        if r["exercise"] in untagged_names:
             r["message"] = (f"{r['message']}; " if r["message"] else "") + (
                 f"no cell is tagged {asg.EXERCISE_TAG}{r['exercise']}" + (" (was the exercise deleted?)"
                 if r["status"] == "missing" else f": graded the function {r['function']} found in the notebook"))

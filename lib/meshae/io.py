@@ -349,7 +349,7 @@ def _plain_obj(path: Path, data: bytes, known_faces=None):
     f_rests = _OBJ_F.findall(text)
     verts = _obj_vertices(path, v_rests, last_line=not f_rests)
     f_text = _OBJ_SLASHES.sub("", "\n".join(f_rests))
-    f_key = ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
+    f_key = _face_lines(f_text)
     if known_faces is not None and f_key == known_faces:
         return f_key, None, verts, f_key
     n_faces = f_text.count("\n") + 1 if f_text else 0
@@ -378,8 +378,13 @@ def _plain_obj(path: Path, data: bytes, known_faces=None):
         face = int(np.searchsorted(np.cumsum(sizes), bad[0], side="right"))
         raise MeshError(f"{path}: face {face} refers to vertex {int(indices[bad[0]])}, but the file has "
                         f"{len(v_rests)} vertices (OBJ indices run from 1)")
-    f_text = ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
-    return f_text, (len(v_rests), int((sizes - 2).sum()), True), verts, f_key
+    f_bytes = f_key if f_key is not None else _face_lines(f_text)
+    return f_bytes, (len(v_rests), int((sizes - 2).sum()), True), verts, f_key
+
+
+def _face_lines(f_text: str) -> bytes:
+    """``f`` lines again from the faces' index text (one face per line)."""
+    return ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
 
 
 _OBJ_COMMENT = re.compile(r"#[^\n]*")
