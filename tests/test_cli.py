@@ -5,7 +5,9 @@ against a closed form; one real ``python -m meshae --help``."""
 
 from __future__ import annotations
 
+import itertools
 import json
+import shlex
 import subprocess
 import sys
 import warnings
@@ -109,6 +111,90 @@ def test_fit_compares_the_model_with_the_mean_shape_and_warns_when_it_does_worse
         assert (run["e_rms"]["train"] > run["e_rms_mean_shape"]["train"]) == worse, run["e_rms"]
         assert ("worse than their mean shape" in err) == worse
         assert any("worse than their mean shape" in w for w in run.get("warnings", [])) == worse
+
+
+def _interrupt_step(monkeypatch, call: int):
+    """Ctrl-C as fit's ``call``-th training step starts."""
+    calls, make = itertools.count(1), mm.make_step
+
+    def make_step(optimizer, hyper):
+        inner = make(optimizer, hyper)
+
+        def step(*args):
+            if next(calls) == call:
+                raise KeyboardInterrupt
+            return inner(*args)
+        return step
+
+    monkeypatch.setattr(mm, "make_step", make_step)
+
+
+def test_ctrl_c_keeps_the_steps_done_and_the_printed_command_finishes_the_same_model(capsys, data_dir, tmp_path,
+                                                                                   monkeypatch):
+    """Ctrl-C during step 8 of 12: exit 130, the 7 steps done saved in DIR/checkpoints (the latest only), and
+    stderr gives the command that continues; run as printed (no --force: the folder holds only the
+    checkpoints), it writes bitwise the model of the run that was never interrupted. A finished run trains
+    further with a larger --steps; --force without --resume clears an earlier run's checkpoints."""
+    argv = ["fit", str(data_dir), "-K", str(K), "--steps", "12", "--checkpoint-every", "5", "--test-every", "3",
+            "--no-baselines", "--quiet"]
+    assert cli.main(argv + ["--out", str(tmp_path / "a")]) == 0
+    capsys.readouterr()
+    whole = mm.Model.load(tmp_path / "a" / "model.npz")
+    with monkeypatch.context() as m:
+        _interrupt_step(m, 8)
+        assert cli.main(argv + ["--out", str(tmp_path / "b")]) == cli.INTERRUPTED
+    err = capsys.readouterr().err
+    saved = tmp_path / "b" / "checkpoints" / "step_000007.npz"
+    assert f"interrupted after 7 of 12 steps, which are saved in {saved} (files are" in err, err
+    assert err.splitlines()[-1].startswith("  meshae fit ") and err.splitlines()[-2].endswith("continue with:")
+    assert sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*")) == \
+        [saved.parent.relative_to(tmp_path / "b"), saved.relative_to(tmp_path / "b")]
+    command = err.splitlines()[-1].strip()
+    assert shlex.split(command)[0] == "meshae" and shlex.split(command)[-2:] == ["--resume", str(saved)]
+    assert cli.main(shlex.split(command)[1:]) == 0
+    resumed = mm.Model.load(tmp_path / "b" / "model.npz")
+    for a, b in zip(mm._flatten_params(whole.params).values(), mm._flatten_params(resumed.params).values()):
+        assert np.array_equal(a, b)
+    assert np.array_equal(whole.history["total"], resumed.history["total"])
+    report = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert report["resumed_from"] == str(saved) and report["checkpoint"].endswith("step_000012.npz")
+    assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir()) == ["step_000012.npz"]
+
+    # a finished run trained further: the first 12 steps are the run's own
+    further = argv + ["--out", str(tmp_path / "c"), "--resume", str(tmp_path / "a" / "checkpoints")]
+    further[further.index("12")] = "15"
+    assert cli.main(further) == 0
+    capsys.readouterr()
+    longer = mm.Model.load(tmp_path / "c" / "model.npz")
+    assert len(longer.history["total"]) == 15
+    assert np.array_equal(longer.history["total"][:12], whole.history["total"])
+    # into a folder that holds a finished model, resuming needs --force like any other run
+    run_user_error(capsys, further[:-4] + ["--out", str(tmp_path / "a"), "--resume", str(tmp_path / "a" /
+                                                                                       "checkpoints")], "not empty")
+    assert cli.main(argv + ["--out", str(tmp_path / "a"), "--force", "--checkpoint-every", "0"]) == 0
+    assert not list((tmp_path / "a" / "checkpoints").glob("*.npz"))
+    assert json.loads((tmp_path / "a" / "report.json").read_text())["checkpoint"] is None
+
+
+def test_ctrl_c_without_checkpoints_says_nothing_was_kept(capsys, data_dir, tmp_path, monkeypatch):
+    with monkeypatch.context() as m:
+        _interrupt_step(m, 3)
+        assert cli.main(["fit", str(data_dir), "-K", str(K), "--steps", "6", "--checkpoint-every", "0",
+                         "--out", str(tmp_path / "a"), "--no-baselines", "--quiet"]) == cli.INTERRUPTED
+    err = capsys.readouterr().err
+    assert "interrupted after 2 of 6 steps; nothing was saved (--checkpoint-every 0)" in err, err
+    assert not (tmp_path / "a").exists()
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--checkpoint-every",
+                            "-1"], "--checkpoint-every: must be >= 0, got -1")
+
+
+def test_the_mean_shape_warning_starts_exactly_where_the_model_is_worse():
+    """The threshold itself: a model a thousandth worse than the mean shape is warned about, one a thousandth
+    better or equal is not (a check loosened to "twice as bad" would pass the 1-step fit above unnoticed)."""
+    m = 44.0
+    assert "worse than their mean shape" in cli._worse_than_mean_shape(1.001 * m, m)
+    assert "E_rms 44.044 against 44.000" in cli._worse_than_mean_shape(1.001 * m, m)
+    assert cli._worse_than_mean_shape(m, m) is None and cli._worse_than_mean_shape(0.999 * m, m) is None
 
 
 def test_fit_names_the_file_of_a_frame_that_does_not_look_like_a_deformation(capsys, bar, tmp_path):

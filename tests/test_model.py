@@ -3,6 +3,7 @@ is reproducible (same seed, resumed checkpoints: bitwise), divergence and bad in
 
 from __future__ import annotations
 
+import itertools
 import json
 import warnings
 
@@ -222,6 +223,72 @@ def test_resume_reproduces_the_uninterrupted_run_bitwise(bar, tmp_path, batch_si
     # a checkpoint is a model file too
     at8 = meshae.model.Model.load(tmp_path / "a" / "step_000008.npz")
     assert len(at8.history["total"]) == 8 and np.array_equal(at8.history["total"], full.history["total"][:8])
+
+
+def _interrupt_at(monkeypatch, where: str, call: int):
+    """Make fit's ``call``-th training step be interrupted (KeyboardInterrupt), either as the step starts
+    ("step") or after it returned and its loss was recorded ("after")."""
+    calls = itertools.count(1)
+
+    def maybe_interrupt():
+        if next(calls) == call:
+            raise KeyboardInterrupt
+
+    if where == "step":
+        make = mm.make_step
+
+        def make_step(optimizer, hyper):
+            inner = make(optimizer, hyper)
+            return lambda *args: (maybe_interrupt(), inner(*args))[1]
+
+        monkeypatch.setattr(mm, "make_step", make_step)
+    else:
+        check = mm._check_finite_loss
+        monkeypatch.setattr(mm, "_check_finite_loss", lambda *args: (check(*args), maybe_interrupt()))
+
+
+@pytest.mark.parametrize("where", ["step", "after"])
+def test_an_interrupt_saves_the_steps_done_and_resuming_is_bitwise_the_uninterrupted_run(bar, tmp_path,
+                                                                                         monkeypatch, where):
+    """Ctrl-C during step 7 (as it starts, or after its loss was recorded but before its result was kept): a
+    checkpoint of the 6 steps done is written, the exception names it, and resuming from it gives bitwise the
+    run that was never interrupted. keep_checkpoints=1 leaves only the latest of the run's own files."""
+    kw = dict(n_components=3, progress=False, checkpoint_every=4)
+    full = mm.fit(bar, steps=10, **kw)
+    with monkeypatch.context() as m:
+        _interrupt_at(m, where, 7)
+        with pytest.raises(mm.TrainingInterrupted) as caught:
+            mm.fit(bar, steps=10, checkpoint_dir=tmp_path, keep_checkpoints=1, **kw)
+    assert isinstance(caught.value, KeyboardInterrupt) and caught.value.step == 6
+    assert caught.value.checkpoint == tmp_path / "step_000006.npz"
+    assert "after 6 steps" in str(caught.value) and "step_000006.npz" in str(caught.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["step_000006.npz"]      # step 4's was dropped
+    resumed = mm.fit(bar, steps=10, checkpoint_dir=tmp_path, keep_checkpoints=1, resume=caught.value.checkpoint,
+                     **kw)
+    for a, b in zip(jax.tree_util.tree_leaves(full.params), jax.tree_util.tree_leaves(resumed.params)):
+        assert np.array_equal(a, b)
+    for k in mm.LOSS_TERMS:
+        assert np.array_equal(full.history[k], resumed.history[k])
+    # the file it resumed from is not this run's to remove; the run's own older checkpoint (step 8) is
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["step_000006.npz", "step_000010.npz"]
+
+
+def test_an_interrupt_without_a_checkpoint_folder_says_nothing_was_saved(bar, tmp_path, monkeypatch):
+    kw = dict(n_components=3, progress=False)
+    with monkeypatch.context() as m:
+        _interrupt_at(m, "step", 3)
+        with pytest.raises(mm.TrainingInterrupted, match=r"after 2 steps \(not saved: fit was given no "
+                           r"checkpoint_dir\)") as caught:
+            mm.fit(bar, steps=5, **kw)
+    assert caught.value.checkpoint is None
+    mm.fit(bar, steps=4, checkpoint_dir=tmp_path, checkpoint_every=4, **kw)
+    with monkeypatch.context() as m:   # interrupted before a step of its own: the file it resumed from holds all
+        _interrupt_at(m, "step", 1)
+        with pytest.raises(mm.TrainingInterrupted) as caught:
+            mm.fit(bar, steps=8, checkpoint_dir=tmp_path, resume=tmp_path, **kw)
+    assert caught.value.step == 4 and caught.value.checkpoint == tmp_path / "step_000004.npz"
+    with pytest.raises(ValueError, match="keep_checkpoints must be an integer >= 1"):
+        mm.fit(bar, steps=2, checkpoint_dir=tmp_path / "new", keep_checkpoints=0, **kw)
 
 
 def test_a_checkpoint_resumes_only_its_own_data_and_settings(bar, tmp_path):

@@ -30,6 +30,7 @@ import glob
 import json
 import os
 import re
+import shlex
 import sys
 import time
 import warnings
@@ -44,6 +45,10 @@ from .sequence import SuspectFramesWarning, suspect_frames
 USER_ERROR, FAILED = 2, 1
 #: File names inside a ``fit`` output folder.
 MODEL_FILE, REPORT_FILE, CODES_FILE, COMPONENTS_DIR = "model.npz", "report.json", "codes.npy", "components"
+#: Where ``fit`` keeps its latest training checkpoint inside the output folder (``--checkpoint-every``).
+CHECKPOINTS_DIR = "checkpoints"
+#: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
+INTERRUPTED = 130
 #: ``meshae.model.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (a test keeps them equal).
 OPTIMIZERS = ("adam", "lbfgs")
 #: ``meshae.model.INITS``, likewise.
@@ -63,9 +68,11 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv=None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); returns the exit status (0 on success)."""
-    parser = build_parser()
+    parser, args = build_parser(), None
     try:
+        argv = list(sys.argv[1:] if argv is None else argv)
         args = parser.parse_args(argv)
+        args.argv = argv
         if args.command is None:
             parser.print_help()
             return USER_ERROR
@@ -75,13 +82,35 @@ def main(argv=None) -> int:
     except (UsageError, MeshError, ValueError, OSError) as err:   # OSError: missing, existing, unwritable paths
         print(f"meshae: error: {_one_line(err)}", file=sys.stderr)
         return USER_ERROR
-    except KeyboardInterrupt:
-        print("meshae: interrupted (files are renamed into place only when complete)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        done, command = _resume_hint(err, args)
+        print(f"meshae: interrupted{done} (files are renamed into place only when complete)"
+              + (f"; continue with:\n  {command}" if command else ""), file=sys.stderr)
+        return INTERRUPTED
     except RuntimeError as err:   # DivergenceError and other failures of a run that was set up correctly
         print(f"meshae: failed: {_one_line(err)}", file=sys.stderr)
         return FAILED
     return 0
+
+
+def _resume_hint(err: KeyboardInterrupt, args) -> tuple[str, str]:
+    """For a training interrupted by Ctrl-C: the steps done and where they are kept, and the command that
+    continues ("" when there is none)."""
+    step, checkpoint = getattr(err, "step", None), getattr(err, "checkpoint", None)
+    if step is None or args is None:
+        return "", ""
+    if checkpoint is None:
+        return (f" after {step} of {args.steps} steps; nothing was saved (--checkpoint-every 0)" if step else
+                f" before the first of {args.steps} steps was done"), ""
+    kept, skip = [], False
+    for a in args.argv:   # the same command line with its --resume replaced
+        if skip or a == "--resume":
+            skip = not skip
+            continue
+        if not a.startswith("--resume="):
+            kept.append(a)
+    return (f" after {step} of {args.steps} steps, which are saved in {checkpoint}",
+            f"meshae {shlex.join(kept + ['--resume', str(checkpoint)])}")
 
 
 def _one_line(err) -> str:
@@ -124,6 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--align", action="store_true", help="remove rigid motion first: rotate and translate each "
                    "shape onto the reference (Procrustes), as the paper does for Swing and Jumping")
     p.add_argument("--reference", type=Path, metavar="FILE", help="the reference mesh (default: the first file)")
+    p.add_argument("--checkpoint-every", type=_count, default=200, metavar="N", help="every N steps keep the "
+                   f"training state in DIR/{CHECKPOINTS_DIR}/ (the latest only; 0: never), so that Ctrl-C or a crash "
+                   "loses at most N steps; Ctrl-C also saves the steps done and prints the command that continues "
+                   "(default 200)")
+    p.add_argument("--resume", type=Path, metavar="CHECKPOINT", help="continue the run that wrote CHECKPOINT (a "
+                   f"file, or a folder such as DIR/{CHECKPOINTS_DIR}: its latest), with the same DATA and options; "
+                   "--steps counts from the start, so a larger --steps trains a finished run further. The result is "
+                   "bitwise the run that was never interrupted")
     p.add_argument("--no-baselines", dest="baselines", action="store_false", help="skip the linear baselines "
                    "(by default report.json also gives E_rms of PCA on positions and PCA on ACAP features at the "
                    "same K, fitted on the same training shapes, to compare the autoencoder with)")
@@ -168,6 +205,16 @@ def _common(p):
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -207,7 +254,7 @@ def cmd_fit(args) -> None:
 
     if args.init == "pca" and args.layers != 1:
         raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
-    out = _check_fresh(args.out, args.force)
+    out = _check_fresh(args.out, args.force, allowed=_resumed_checkpoints(args.out, args.resume))
     started = time.perf_counter()
     seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
     try:   # the rest mesh's faces, vertices and 1-rings, checked now and named by file, not later as "rest mesh"
@@ -237,11 +284,18 @@ def cmd_fit(args) -> None:
     loaded = time.perf_counter()
     _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
                f"K={args.components}, {args.steps} {args.optimizer} steps from the {args.init} start")
+    checkpoints = out / CHECKPOINTS_DIR if args.checkpoint_every else None
+    if args.force:   # an earlier run's checkpoints in the folder being replaced: not this run's to resume
+        _remove_checkpoints(out / CHECKPOINTS_DIR, keep=args.resume)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                       optimizer=args.optimizer, init=args.init, progress=not args.quiet)
+                       optimizer=args.optimizer, init=args.init, progress=not args.quiet,
+                       checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1, keep_checkpoints=1,
+                       resume=args.resume)
     ours = [w for w in caught if str(w.message).startswith("meshae.")]
+    if checkpoints:   # the folder keeps the latest only, the one resumed from included when it lies there
+        _remove_checkpoints(checkpoints, keep=mm.latest_checkpoint(checkpoints))
     for w in caught:
         if w not in ours:   # other libraries' warnings pass through as they would have
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
@@ -257,13 +311,10 @@ def cmd_fit(args) -> None:
     if len(test):
         error["test"] = metrics.e_rms(seq.frames[test], model.reconstruct(seq.frames[test]))
     mean_shape = _mean_shape_errors(seq, train, test)
-    if error["train"] > mean_shape["train"]:
-        fit_warnings.append(
-            f"meshae fit: the model reconstructs its training shapes worse than their mean shape does (E_rms "
-            f"{error['train']:.3g} against {mean_shape['train']:.3g}), so it describes them worse than no model at "
-            "all, and its components may mean nothing either. More --steps, --init pca or another K may help; "
-            "notebook 06 says why training can end there")
-        print(f"meshae: warning: {_one_line(fit_warnings[-1])}", file=sys.stderr)
+    worse = _worse_than_mean_shape(error["train"], mean_shape["train"])
+    if worse:
+        fit_warnings.append(worse)
+        print(f"meshae: warning: {_one_line(worse)}", file=sys.stderr)
     _save_model(model, codes, out)
     comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet)
     written = time.perf_counter()
@@ -275,6 +326,8 @@ def cmd_fit(args) -> None:
         "settings": model.settings,
         "loss": {k: {"first": float(v[0]), "last": float(v[-1]), "min": float(np.min(v))}
                  for k, v in model.history.items() if len(v)},
+        "resumed_from": str(args.resume) if args.resume else None,
+        "checkpoint": str(mm.latest_checkpoint(checkpoints)) if checkpoints else None,
         "e_rms": error, "e_rms_mean_shape": mean_shape,
         "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed, in the files' units "
                       "(x 1000); e_rms_mean_shape: the same for the training shapes' mean shape taken for every shape, "
@@ -299,6 +352,16 @@ def cmd_fit(args) -> None:
         split, which = ("test", "held out") if "test" in error else ("train", "training")
         _say(args, f"fit: linear baselines at K={linear['n_components']}, E_rms {which}: PCA on positions "
                    f"{linear['pca_positions'][split]:.3f}, PCA on ACAP features {linear['pca_acap'][split]:.3f}")
+
+
+def _worse_than_mean_shape(model_error: float, mean_shape_error: float) -> str | None:
+    """The warning for a model whose training E_rms is above the mean shape's (None when it is not above)."""
+    if not model_error > mean_shape_error:
+        return None
+    return (f"meshae fit: the model reconstructs its training shapes worse than their mean shape does (E_rms "
+            f"{model_error:.3f} against {mean_shape_error:.3f}), so it describes them worse than no model at all, "
+            "and its components may mean nothing either. More --steps, --init pca or another K may help; notebook 06 "
+            "says why training can end there")
 
 
 def _mean_shape_errors(seq, train, test) -> dict:
@@ -546,13 +609,13 @@ def _input_files(data) -> list[Path]:
     return out
 
 
-def _check_fresh(folder: Path, force: bool) -> Path:
-    """Refuse an output folder that holds anything (unless ``force``) or that cannot be made (a file in its
-    path, no permission), before the inputs are read or a model trained; it is created when the first file is,
-    so a run that fails leaves no folder behind."""
+def _check_fresh(folder: Path, force: bool, allowed=()) -> Path:
+    """Refuse an output folder that holds anything but ``allowed`` names (unless ``force``) or that cannot be
+    made (a file in its path, no permission), before the inputs are read or a model trained; it is created when
+    the first file is, so a run that fails leaves no folder behind."""
     if folder.exists() and not folder.is_dir():
         raise FileExistsError(f"{folder} exists and is not a folder")
-    if folder.is_dir() and any(folder.iterdir()) and not force:
+    if folder.is_dir() and any(p.name not in allowed for p in folder.iterdir()) and not force:
         raise FileExistsError(f"{folder} exists and is not empty; pass --force to replace what is in it")
     missing = [p for p in [folder, *folder.parents] if not p.exists()]
     try:   # make the missing folders and take them away again: the one sure test that they can be made
@@ -567,6 +630,31 @@ def _check_fresh(folder: Path, force: bool) -> Path:
     if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
         raise PermissionError(f"{folder}: cannot write into the output folder")
     return folder
+
+
+def _resumed_checkpoints(out: Path, resume) -> tuple:
+    """The names in ``out`` that resuming may find there without --force: the checkpoint folder of an interrupted
+    run, when the checkpoint resumed from is inside it (nothing else of that run was written yet)."""
+    if resume is None:
+        return ()
+    checkpoints = (out / CHECKPOINTS_DIR).resolve()
+    resume = Path(resume).resolve()
+    return (CHECKPOINTS_DIR,) if resume == checkpoints or resume.parent == checkpoints else ()
+
+
+def _remove_checkpoints(folder: Path, keep) -> None:
+    """Remove the training checkpoints (``step_*.npz``) in ``folder``, except ``keep`` (the one resumed from, or a
+    folder: then its latest, which resuming reads)."""
+    from . import model as mm
+
+    if not folder.is_dir():
+        return
+    keep = None if keep is None else Path(keep)
+    if keep is not None and keep.is_dir():
+        keep = mm.latest_checkpoint(keep)
+    for p in folder.glob("step_*.npz"):
+        if keep is None or not p.samefile(keep):
+            p.unlink()
 
 
 def _output_folder(folder: Path, targets, force: bool, inputs=()) -> Path:

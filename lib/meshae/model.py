@@ -24,8 +24,9 @@ geodesics), and V(Z) is the hinge the authors ran in place of the printed Eq. 7
 
 Training (:func:`fit`): full-batch Adam (lr 1e-3), weights N(0, 0.02^2), biases 0, 2000 steps by default,
 one ``jax.jit``-compiled step; float32 on the device, features float64 outside. Checkpoints (optimizer state
-and step included) every ``checkpoint_every`` steps; resuming reproduces the uninterrupted run bitwise. A
-non-finite loss stops training with :class:`DivergenceError` naming the step.
+and step included) every ``checkpoint_every`` steps, and at an interrupt (:class:`TrainingInterrupted`, which
+names the file); resuming reproduces the uninterrupted run bitwise. A non-finite loss stops training with
+:class:`DivergenceError` naming the step.
 
 The result is a :class:`Model`: ``encode(frames) -> (N, K)``, ``decode(Z) -> (N, V, 3)`` positions (through the
 feature scaler and one cached :func:`meshae.acap.reconstruction_solver`), ``save``/``load`` as one ``.npz``.
@@ -109,6 +110,18 @@ class DivergenceError(RuntimeError):
     def __init__(self, message: str, step: int):
         super().__init__(message)
         self.step = step
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or a kernel interrupt) during :func:`fit`. ``step``: the steps completed; ``checkpoint``: the file
+    that holds them (written at the interrupt when ``fit`` had a ``checkpoint_dir``; None otherwise), which
+    ``fit(..., resume=checkpoint)`` continues bitwise. A KeyboardInterrupt still, for code that catches those."""
+
+    def __init__(self, step: int, checkpoint: Path | None):
+        where = (f"; continue with resume={str(checkpoint)!r}" if checkpoint else
+                 " (not saved: fit was given no checkpoint_dir)" if step else "")
+        super().__init__(f"training interrupted after {step} steps{where}")
+        self.step, self.checkpoint = step, checkpoint
 
 
 # --- splits -------------------------------------------------------------------------------------------------
@@ -669,7 +682,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         learning_rate: float = 1e-3, batch_size: int | None = None, lambda1: float = 0.5, lambda2: float = 0.5,
         theta: float = 5.0, d_min: float = 0.2, d_max: float = 0.4, weights: str = acap.DEFAULT_WEIGHTS,
         init_std: float = 0.02, init: str = "normal", optimizer: str = "adam", features=None, distances=None,
-        checkpoint_every: int = 200, checkpoint_dir=None, resume=None, progress: bool = True) -> Model:
+        checkpoint_every: int = 200, checkpoint_dir=None, keep_checkpoints: int | None = None, resume=None,
+        progress: bool = True) -> Model:
     """Train the autoencoder of Sec. 4 on a set of shapes and return the :class:`Model`.
 
     Parameters
@@ -693,9 +707,12 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     distances : precomputed normalised geodesic distances (V, V) (else :func:`meshae.geodesic.distances`).
     checkpoint_every, checkpoint_dir : write ``checkpoint_dir/step_NNNNNN.npz`` every that many steps and at
         the end (nothing is written when ``checkpoint_dir`` is None). A folder that already holds checkpoints
-        is refused unless resuming from one of them.
+        is refused unless resuming from one of them. An interrupt (Ctrl-C) also writes the steps done so far
+        there before :class:`TrainingInterrupted` is raised.
+    keep_checkpoints : keep only this run's latest that many checkpoints (None: all). Files this run did not
+        write, such as the one it resumed from, are never removed.
     resume : a checkpoint file (or a folder: its latest) to continue from; the result is bitwise the run that
-        was never interrupted.
+        was never interrupted. Resuming with a larger ``steps`` trains a finished run further.
     progress : show a tqdm bar with the loss terms.
 
     Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
@@ -714,6 +731,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     batch_size = _check_training_settings(seq.n_frames, batch_size, learning_rate, optimizer, init_std, init, layers)
     if checkpoint_dir is not None:
         checkpoint_every = _check_int(checkpoint_every, "checkpoint_every")
+    if keep_checkpoints is not None:
+        keep_checkpoints = _check_int(keep_checkpoints, "keep_checkpoints")
 
     timings = {}
     tick = time.perf_counter()
@@ -744,9 +763,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     opt_state = opt.init(params)
     fingerprint = _fingerprint(X, seq.faces)
     history = {k: np.full(steps, np.nan) for k in LOSS_TERMS}
-    start = 0
+    start, resumed_from = 0, None
     if resume is not None:
-        params, opt_state, start = _resume(resume, opt, params, fingerprint, settings, history)
+        params, opt_state, start, resumed_from = _resume(resume, opt, params, fingerprint, settings, history)
     elif checkpoint_dir is not None and latest_checkpoint(checkpoint_dir) is not None:
         raise FileExistsError(f"{checkpoint_dir} already holds checkpoints (e.g. {latest_checkpoint(checkpoint_dir)}"
                               "); pass resume= to continue that run, or choose an empty folder")
@@ -755,6 +774,10 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     XX_all = stacked_input(op, X_all)
     bar = _progress(steps, start, progress)
     model = Model(seq.rest, seq.faces, scaler, {}, settings, history, timings=timings)
+    # One name for the parameters, optimiser state and step count after the last completed step, bound in one
+    # assignment: an interrupt lands between bytecodes, so it finds either the old triple or the new one.
+    committed = (params, opt_state, start)
+    written = []
     try:
         for s in range(start, steps):
             if s == start + 1:  # the first step includes compilation
@@ -764,22 +787,30 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
             else:
                 rows = jnp.asarray(np.random.default_rng([seed, s]).choice(seq.n_frames, batch_size, replace=False))
                 Xb, XXb = X_all[rows], XX_all[rows]
-            params, opt_state, terms = step_fn(params, opt_state, op, lam, Xb, XXb)
+            new_params, new_state, terms = step_fn(committed[0], committed[1], op, lam, Xb, XXb)
             values = jax.device_get(terms)
             for k in LOSS_TERMS:
                 history[k][s] = float(values[k])
             _check_finite_loss(values, s + 1, settings)
+            committed = (new_params, new_state, s + 1)
             bar.update(1)
             if s % 10 == 9 or s == steps - 1:
                 bar.set_postfix({k: f"{values[k]:.4g}" for k in LOSS_TERMS}, refresh=False)
-            done = s + 1
-            if checkpoint_dir is not None and (done % checkpoint_every == 0 or done == steps):
-                model.params = _finite_params(params, done, steps)
-                model.train_codes = _codes(model, feats)
-                _save_checkpoint(checkpoint_path(checkpoint_dir, done), _trimmed(model, done), opt_state, done,
-                                 fingerprint)
+            if checkpoint_dir is not None and ((s + 1) % checkpoint_every == 0 or s + 1 == steps):
+                _checkpoint(model, committed, steps, feats, checkpoint_dir, fingerprint, written, keep_checkpoints)
+    except KeyboardInterrupt:
+        done = committed[2]
+        saved = None
+        if checkpoint_dir is not None and done > start:
+            if not written or written[-1] != checkpoint_path(checkpoint_dir, done):
+                _checkpoint(model, committed, steps, feats, checkpoint_dir, fingerprint, written, keep_checkpoints)
+            saved = written[-1]
+        elif done == start and resumed_from is not None:   # nothing new since the checkpoint it started from
+            saved = resumed_from
+        raise TrainingInterrupted(done, saved) from None
     finally:
         bar.close()
+    params = committed[0]
     model.params = _finite_params(params, steps, steps)
     if "compile" not in timings:  # fewer than two steps ran
         timings["compile"], tick = time.perf_counter() - tick, time.perf_counter()
@@ -847,7 +878,8 @@ def _support_weights(seq: MeshSequence, distances, d_min: float, d_max: float):
 
 
 def _resume(resume, opt, params, fingerprint: str, settings: dict, history: dict):
-    """Parameters, optimiser state and step of a checkpoint (a file, or a folder's latest); fills ``history``."""
+    """Parameters, optimiser state, step and path of a checkpoint (a file, or a folder's latest); fills
+    ``history``."""
     path = Path(resume)
     if path.is_dir():
         path = latest_checkpoint(path)
@@ -858,7 +890,21 @@ def _resume(resume, opt, params, fingerprint: str, settings: dict, history: dict
         raise ValueError(f"{path}: the checkpoint is at step {start}, beyond steps={settings['steps']}")
     for k in LOSS_TERMS:
         history[k][:start] = saved.history[k][:start]
-    return jax.tree_util.tree_map(jnp.asarray, saved.params), opt_state, start
+    return jax.tree_util.tree_map(jnp.asarray, saved.params), opt_state, start, path
+
+
+def _checkpoint(model: Model, committed, steps: int, feats, checkpoint_dir, fingerprint: str, written: list,
+                keep: int | None) -> None:
+    """Write the checkpoint of ``committed`` (params, optimiser state, steps done) and forget this run's older ones
+    beyond ``keep``; ``written`` lists the files this run wrote, oldest first."""
+    params, opt_state, done = committed
+    model.params = _finite_params(params, done, steps)
+    model.train_codes = _codes(model, feats)
+    path = checkpoint_path(checkpoint_dir, done)
+    _save_checkpoint(path, _trimmed(model, done), opt_state, done, fingerprint)
+    written.append(path)
+    while keep is not None and len(written) > keep:
+        written.pop(0).unlink(missing_ok=True)
 
 
 def _trimmed(model: Model, done: int) -> Model:
