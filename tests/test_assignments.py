@@ -137,6 +137,33 @@ def test_solution_lines_and_is_open():
     assert asg.is_open("f", {}) and asg.is_open("f", {"f": still_open}) and not asg.is_open("f", {"f": solved})
 
 
+def test_a_solution_above_a_leftover_stub_is_not_open():
+    """Students often type their code above '# YOUR CODE HERE' and leave the raise under their return; the grader
+    passes that function, so the notebook must not skip the cells that need it as if it were open."""
+    def above_the_stub(x):
+        return x + 1
+        # YOUR CODE HERE
+        raise NotImplementedError
+
+    def guards_a_case(x):
+        if x is None:
+            raise NotImplementedError("x must be given")
+        return x + 1
+
+    def half_done(x):
+        y = x + 1  # noqa: F841
+        # YOUR CODE HERE
+        raise NotImplementedError
+
+    def nested_stub(x):
+        def inner():
+            raise NotImplementedError
+        return inner
+
+    assert not asg.is_open("f", {"f": above_the_stub}) and not asg.is_open("f", {"f": guards_a_case})
+    assert asg.is_open("f", {"f": half_done}) and asg.is_open("f", {"f": nested_stub})
+
+
 def _solve(student: dict, solution: dict, name: str) -> dict:
     """The student notebook with exercise ``name``'s cell replaced by the solution's."""
     src = next(asg.cell_source(c) for c in solution["cells"] if asg.exercise_of(c) == name)
@@ -407,6 +434,36 @@ def test_a_class_folder_gives_a_gradebook_and_totals_per_student(generated, tmp_
     res = _cli(subs / "alice", "--csv", tmp_path / "mine.csv")
     assert res.returncode == 2 and "not a gradebook that meshae.grade wrote" in res.stderr
     assert (tmp_path / "mine.csv").read_text() == "my own notes\n" and "graded" not in res.stderr   # refused first
+
+
+#: What each exercise's statement (the markdown cell "> **Exercise `NAME`**") must tell a student who sees only the
+#: notebook, because the checks depend on it: the names of the results, their order, the arguments' fields, the
+#: cases beyond the notebook's own data.
+STATEMENT_MUST_SAY = {
+    "deformation_gradients": ["(N, V, 3, 3)", "one (V, 3) shape", "`deformed_length=False`"],
+    "propagate": ["(N, V, 3)", "connected component", "`roots`"],
+    "features": ["(N, V, 9)", "refinement"],
+    "reconstruction_rhs": ["`geom.W`", "`geom.rest`", "(N, V, 3)"],
+    "loss": ["`mm.LOSS_TERMS`", "`\"reconstruction\"`", "`\"omega\"`", "`\"z_penalty\"`", "`\"total\"`",
+             "**unweighted**"],
+    "components": ["`index`", "`latent`", "`strength`", "`distance`", "`center`", "`positions`", "strongest first",
+                   "`reference` is the row"],
+    "synthesis_code": ["`index`", "`latent`", "`reference_latent`", "latent index"],
+}
+
+
+def test_each_exercise_statement_says_what_its_checks_rely_on():
+    statements = {}
+    for path in WITH_EXERCISES:
+        for cell in asg.read_notebook(path)["cells"]:
+            text = asg.cell_source(cell)
+            if cell["cell_type"] == "markdown" and text.startswith("> **Exercise `"):
+                statements[text.split("`", 2)[1]] = (path.name, text)
+    assert set(STATEMENT_MUST_SAY) <= set(statements) == set(checks.EXERCISES)
+    for name, needed in STATEMENT_MUST_SAY.items():
+        where, text = statements[name]
+        missing = [n for n in needed if n not in text]
+        assert not missing, f"{where}: the statement of exercise {name} does not say {missing}"
 
 
 def test_a_missing_notebook_is_said_as_not_submitted():

@@ -30,6 +30,15 @@ def _dg_transposed(rest, frames, faces, normal_weight=1.0, **_):
     return np.swapaxes(acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight), -1, -2)
 
 
+def _dg_ignores_deformed_length(rest, frames, faces, normal_weight=1.0, deformed_length=True):
+    return acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight)   # always the deformed length
+
+
+def _dg_frames_only_stacked(rest, frames, faces, normal_weight=1.0, deformed_length=True):
+    T = acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight)
+    return T[0] if np.ndim(frames) == 2 else T                  # (V, 3, 3) for one frame
+
+
 def _polar_no_det_fix(T):
     U, sigma, Vt = np.linalg.svd(T)
     return U @ Vt, np.swapaxes(Vt, -1, -2) @ (sigma[..., :, None] * Vt)
@@ -65,6 +74,12 @@ def _features_diagonal_first(T, faces):
     R, S = acap.polar(T)
     rows, cols = np.array([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]).T
     return np.concatenate([acap.consistent_rotation_vectors(R, faces), S[..., rows, cols]], axis=-1)
+
+
+def _features_no_refinement(T, faces):
+    R, S = acap.polar(T)
+    rows, cols = np.array(acap.S_INDEX).T
+    return np.concatenate([acap.consistent_rotation_vectors(R, faces, refine=False), S[..., rows, cols]], axis=-1)
 
 
 def _rhs_own_T_only(geom, T):
@@ -170,10 +185,11 @@ def _loss_fixed_lambdas(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5
 
 
 WRONG = {
-    "deformation_gradients": [_dg_uniform, _dg_ignores_normal_weight, _dg_transposed],
+    "deformation_gradients": [_dg_uniform, _dg_ignores_normal_weight, _dg_transposed, _dg_ignores_deformed_length,
+                              _dg_frames_only_stacked],
     "polar": [_polar_no_det_fix, _polar_flat_only],
     "propagate": [_propagate_never_sequence, _propagate_root_zero, _propagate_one_component],
-    "features": [_features_principal, _features_diagonal_first],
+    "features": [_features_principal, _features_diagonal_first, _features_no_refinement],
     "reconstruction_rhs": [_rhs_own_T_only, _rhs_uniform],
     "convolution": [_conv_max_degree, _conv_with_self],
     "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range],
@@ -266,6 +282,83 @@ def test_near_misses_fail_the_check_that_aims_at_them():
         out["positions"] = np.asarray(out["positions"]) + 1e-3          # a thousandth of a unit off
         return out
     _one_check_fails("components", positions_off, "strength, distance, centre, positions")
+
+
+def _overwriting_its_input(reference):
+    """The reference's (right) answer, but the call then writes into the first writable array of its arguments, as
+    ``d[d < d_min] = 0`` or ``w *= theta`` on the caller's array would; ``wrote`` records whether there was one."""
+    def writable(x, depth=0):
+        if isinstance(x, np.ndarray):
+            return [x] if x.flags.writeable and x.dtype.kind == "f" and x.size else []
+        if depth > 3:
+            return []
+        if isinstance(x, dict):
+            parts = list(x.values())
+        elif isinstance(x, (list, tuple)):
+            parts = list(x)
+        elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+            parts = [getattr(x, f.name) for f in dataclasses.fields(x)]
+        else:
+            parts = [x.data] if hasattr(x, "tocsr") else []
+        return [a for part in parts for a in writable(part, depth + 1)]
+
+    def candidate(*args, **kwargs):
+        out = reference(*args, **kwargs)
+        found = [a for arg in args for a in writable(arg)]
+        if found:
+            found[0].flat[0] += 1.0
+            candidate.wrote = True
+        return out
+    candidate.wrote = False
+    return candidate
+
+
+@pytest.mark.parametrize("name", sorted(checks.EXERCISES))
+def test_a_right_answer_that_overwrites_its_input_fails(name):
+    """The checks pass copies, so the returned values alone cannot show it; in a notebook the same call corrupts the
+    caller's data (notebook 05's distance matrix D, notebook 02's axes w) and every later cell reading it."""
+    candidate = _overwriting_its_input(checks.EXERCISES[name].reference)
+    report = checks.run_exercise(name, candidate)
+    if not candidate.wrote:   # nothing writable to overwrite (Eq. 9's components hold read-only arrays)
+        assert report["passed"], report
+        return
+    messages = [c["message"] for c in report["checks"] if not c["passed"]]
+    assert not report["passed"] and messages and all("in place" in m for m in messages), messages
+
+
+def test_the_input_check_names_the_argument_and_the_first_change():
+    def support_weights(d, d_min=0.2, d_max=0.4):
+        lam = np.asarray(d)                       # no copy: the masks below write into the caller's array
+        low, high = lam < d_min, lam > d_max
+        lam[~low & ~high] = (lam[~low & ~high] - d_min) / (d_max - d_min)
+        lam[high], lam[low] = 1.0, 0.0
+        return lam
+
+    report = checks.run_exercise("support_weights", support_weights)
+    first = report["checks"][0]
+    assert not first["passed"] and first["message"].startswith("support_weights changed its input d in place")
+    assert first["expected"] == "d unchanged" and "at index (1,): 0.1 -> 0.0" in first["obtained"]
+    # a function that writes into a scratch copy of its own is fine
+    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: support_weights(
+        np.array(d, float), d_min, d_max))
+    assert report["passed"], report
+
+
+def test_the_rest_length_reference_matches_the_notebook_formula():
+    """For deformed_length=False the checks derive T from the library's (which has no such option); compare with
+    the normal equations written out, on a curved mesh and a flat one."""
+    for verts, faces in (checks._icosphere(1), checks._sheet()):
+        frames = checks._twist(verts, [0, 100, 250])
+        geom = acap.rest_geometry(verts, faces, normal_weight=0.7)
+        W = geom.W.tocoo()
+        e, e_def = verts[W.row] - verts[W.col], frames[:, W.row] - frames[:, W.col]
+        B = np.zeros((len(frames), len(verts), 3, 3))
+        np.add.at(B, (slice(None), W.row), W.data[:, None, None] * e_def[..., :, None] * e[:, None, :])
+        g = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * geom.rest_normals
+        g_def = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * acap.vertex_normals(frames, faces)   # rest length
+        B += geom.normal_row[:, None, None] * g_def[..., :, None] * g[:, None, :]
+        np.testing.assert_allclose(checks._dg_reference(verts, frames, faces, normal_weight=0.7,
+                                                        deformed_length=False), B @ geom.A_inv, rtol=0, atol=1e-12)
 
 
 def test_an_exercise_without_checks_never_passes(monkeypatch):

@@ -398,13 +398,24 @@ _DECLARED: dict[str, str] = {}
 
 
 def _raises_not_implemented(code) -> bool:
-    if "NotImplementedError" in code.co_names:
+    """Whether ``code`` still holds the stub: a reachable, bare ``raise NotImplementedError``.
+
+    Not merely the name: a solution typed above the stub whose ``return`` leaves the stub's raise unreachable (the
+    compiler drops it, the name stays in ``co_names``) is done, and so is one that raises
+    ``NotImplementedError("...")`` for a case it does not handle; calling either open would skip every cell that
+    needs it, forever, while the grader passes it."""
+    import dis
+
+    ops = [i for i in dis.get_instructions(code) if i.opname not in ("CACHE", "NOP", "EXTENDED_ARG")]
+    if any(a.opname in ("LOAD_GLOBAL", "LOAD_NAME") and a.argval == "NotImplementedError"
+           and b.opname == "RAISE_VARARGS" for a, b in zip(ops, ops[1:])):
         return True
     return any(_raises_not_implemented(c) for c in code.co_consts if hasattr(c, "co_names"))
 
 
 def is_open(name: str, namespace: dict) -> bool:
-    """True while exercise ``name``'s function is missing from ``namespace`` or still raises NotImplementedError."""
+    """True while exercise ``name``'s function is missing from ``namespace`` or still raises NotImplementedError
+    (the stub's bare raise, reachable)."""
     fn = namespace.get(_DECLARED.get(name, name))
     code = getattr(fn, "__code__", None)
     return code is None or _raises_not_implemented(code)
@@ -423,7 +434,8 @@ def load_ipython_extension(ip) -> None:
         still_open = [n for n in names if is_open(n, ip.user_ns)]
         if still_open:
             print("; ".join(f"exercise {n} is open" for n in still_open)
-                  + ": cell skipped (solve it above, run its cell, then this one)")
+                  + ": cell skipped (its function is missing or still raises NotImplementedError: replace '# YOUR CODE "
+                  "HERE' and the raise above, run its cell, then this one)")
             return None
         result = ip.run_cell(cell, store_history=False)
         if not result.success:

@@ -249,6 +249,41 @@ def _dg_flat_affine(candidate):
                  "meshae.acap.deformation_gradients", rtol=1e-10, atol=1e-12)
 
 
+def _dg_single_frame(candidate):
+    verts, faces = _tube()
+    frame = _twist(verts, [120])[0]
+    # notebook 01 passes one (V, 3) shape (its similarity self-check); the library treats it as N = 1
+    assert_close(candidate(verts.copy(), frame.copy(), faces.copy()), acap.deformation_gradients(verts, frame, faces),
+                 "T of one (V, 3) frame, not (N, V, 3): as N = 1, shape (1, V, 3, 3)", rtol=1e-10, atol=1e-12)
+
+
+def _dg_rest_length(candidate):
+    verts, faces = _sheet()
+    Q, s, t = _random_rotation(np.random.default_rng(10)), 1.7, np.array([0.3, -2.0, 0.5])
+    moved = (s * verts @ Q.T + t)[None]
+    # The edges of the flat sheet (the z = 0 plane) fix T = s Q in the plane; with the rest length the normal row
+    # asks T g = Q g (no scale), and A_i is block diagonal in (plane, normal): T = Q diag(s, s, 1) exactly.
+    expected = np.broadcast_to(Q @ np.diag([s, s, 1.0]), (1, len(verts), 3, 3))
+    assert_close(candidate(verts.copy(), moved.copy(), faces.copy(), deformed_length=False), expected,
+                 "T of a similarity s Q x + t on the flat sheet with deformed_length=False (the rest length h_i in "
+                 "g'_i: the normal direction loses the scale s, section 3)", rtol=0, atol=1e-10 * s)
+
+
+def _dg_reference(rest, frames, faces, normal_weight=1.0, deformed_length=True):
+    """The library's T, and for ``deformed_length=False`` (which the library does not offer) the same with the rest
+    length h_i in g'_i: B is linear in g'_i, so T changes by omega_i (g'_rest - g'_deformed) g_i^T A_i^-1."""
+    T = acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight)
+    if deformed_length:
+        return T
+    geom = acap.rest_geometry(rest, faces, normal_weight=normal_weight)
+    frames = np.asarray(frames, float)
+    e = geom.edges
+    h_def = (geom.ring @ np.linalg.norm(frames[:, e[:, 0]] - frames[:, e[:, 1]], axis=2).T).T     # (N, V)
+    dg = acap.NORMAL_LENGTH * (geom.rest_ring[None] - h_def)[..., None] * acap.vertex_normals(frames, faces)
+    g = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * geom.rest_normals
+    return T + geom.normal_row[None, :, None, None] * np.einsum("nva,vb,vbc->nvac", dg, g, geom.A_inv)
+
+
 def _dg_normal_weight(candidate):
     verts, faces = _icosphere(1)
     M = np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]])
@@ -363,6 +398,18 @@ def _features_matches(candidate):
     T = acap.deformation_gradients(verts, _twist(verts, [0, 90, 180, 270, 330]), faces)
     assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
                  "features of a tube twisted past 180 degrees (consistent rotation vectors) against "
+                 "meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
+
+
+def _features_rough(candidate):
+    verts, faces = _tube()
+    T = acap.deformation_gradients(verts, _twist(verts, [0, 90, 180, 270, 330]), faces)
+    # Rotations of 0.5 rad of noise: on the smooth twist alone, propagation already finds what the refinement would,
+    # so a feature without the refinement of notebook 02 would pass there; here the refinement changes vertices.
+    T = acap.rotation_exp(np.random.default_rng(1).normal(scale=0.5, size=T.shape[:-1])) @ T
+    assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
+                 "features of a rough rotation field (the twisted tube with 0.5 rad of noise per vertex, where the "
+                 "refinement after the propagation changes representatives) against "
                  "meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
 
 
@@ -623,12 +670,13 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
     Exercise("deformation_gradients", "01", "deformation_gradients",
              "deformation_gradients(rest, frames, faces, normal_weight=1.0, deformed_length=True)",
              "T_{m,i} = B_{m,i} A_i^{-1} with the normal row, (N, V, 3, 3)",
-             lambda rest, frames, faces, normal_weight=1.0, **_: acap.deformation_gradients(
-                 rest, frames, faces, normal_weight=normal_weight),
+             _dg_reference,
              (Check("a similarity comes back exactly", _dg_similarity),
               Check("matches the library on a twisted tube", _dg_matches),
               Check("planar 1-rings: the normal row", _dg_flat_affine),
-              Check("normal_weight is honoured", _dg_normal_weight))),
+              Check("normal_weight is honoured", _dg_normal_weight),
+              Check("deformed_length=False: the rest length", _dg_rest_length),
+              Check("one (V, 3) frame", _dg_single_frame))),
     Exercise("polar", "01", "polar", "polar(T)", "T = R S, R a proper rotation, S symmetric; batched",
              acap.polar,
              (Check("R proper rotation, S symmetric, R S = T", _polar_properties),
@@ -645,7 +693,8 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              lambda T, faces: acap.features_from_gradients(T, faces),
              (Check("the rest shape", _features_rest),
               Check("channel order of S", _features_channels),
-              Check("matches the library past 180 degrees", _features_matches))),
+              Check("matches the library past 180 degrees", _features_matches),
+              Check("refined, on a rough field", _features_rough))),
     Exercise("reconstruction_rhs", "03", "reconstruction_rhs", "reconstruction_rhs(geom, T)",
              "b_i = sum_j c_ij (T_i + T_j)/2 (p_i - p_j), (N, V, 3)",
              acap.reconstruction_rhs,
@@ -688,6 +737,63 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
 
 # --- running an exercise's checks -----------------------------------------------------------------------------
 
+def _arrays_in(value, path: str, depth: int = 0):
+    """(path, array) for every writable numpy array reachable from an argument: itself, or inside dicts, lists,
+    tuples, dataclasses (a RestGeometry, a Model) and scipy sparse matrices. JAX arrays are immutable: skipped."""
+    if depth > 4:
+        return
+    if isinstance(value, np.ndarray):
+        if value.flags.writeable and value.dtype != object:
+            yield path, value
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            yield from _arrays_in(v, f"{path}[{k!r}]", depth + 1)
+    elif isinstance(value, (list, tuple)):
+        for k, v in enumerate(value):
+            yield from _arrays_in(v, f"{path}[{k}]", depth + 1)
+    elif hasattr(value, "__dataclass_fields__") and not isinstance(value, type):
+        for k in value.__dataclass_fields__:
+            yield from _arrays_in(getattr(value, k, None), f"{path}.{k}", depth + 1)
+    elif hasattr(value, "tocsr") and isinstance(getattr(value, "data", None), np.ndarray):   # scipy sparse
+        yield from _arrays_in(value.data, f"{path}.data", depth + 1)
+
+
+def _unchanged_inputs(function: str, candidate):
+    """``candidate``, raising :class:`CheckFailed` when a call writes into one of its arguments.
+
+    The checks hand every candidate copies, so a function that overwrites its input (``d[d < d_min] = 0`` on the
+    caller's array, ``w *= theta``) could still return the right values; in the notebook the same call corrupts the
+    caller's data: the library's result it is then compared with, and every later cell."""
+    import functools
+    import inspect
+
+    try:
+        names = list(inspect.signature(candidate).parameters)
+    except (TypeError, ValueError):
+        names = []
+
+    @functools.wraps(candidate)
+    def call(*args, **kwargs):
+        labelled = [(names[k] if k < len(names) else f"argument {k + 1}", a) for k, a in enumerate(args)]
+        before = [(p, a, a.copy()) for label, v in labelled + list(kwargs.items()) for p, a in _arrays_in(v, label)]
+        result = candidate(*args, **kwargs)
+        for p, a, kept in before:
+            if a.shape != kept.shape or not np.array_equal(a, kept, equal_nan=a.dtype.kind in "fc"):
+                changed = np.argwhere(~((a == kept) | ((a != a) & (kept != kept)))) if a.shape == kept.shape else []
+                idx = tuple(int(i) for i in changed[0]) if len(changed) else None
+                raise CheckFailed(
+                    f"{function} changed its input {p} in place: the caller's array is overwritten (in the notebook "
+                    "that corrupts what later cells read); compute into new arrays, or work on a copy",
+                    expected=f"{p} unchanged",
+                    obtained=(f"{len(changed)} of {kept.size} entries changed, e.g. at index {idx}: "
+                              f"{_fmt(kept[idx])} -> {_fmt(a[idx])}" if idx is not None else
+                              f"shape {kept.shape} -> {a.shape}"),
+                    tolerance="exact")
+        return result
+
+    return call
+
+
 def _is_open(err: BaseException) -> bool:
     return isinstance(err, NotImplementedError)
 
@@ -717,6 +823,7 @@ def run_exercise(name: str, candidate, setup_error: str | None = None) -> dict:
         report["message"] = (f"no function {ex.function} in the notebook" if setup_error is None else
                              f"the exercise cell did not run: {setup_error}")
         return report
+    candidate = _unchanged_inputs(ex.function, candidate)
     for check in ex.checks:
         entry = {"check": check.name, "passed": False, "message": "", "expected": None, "obtained": None,
                  "tolerance": None}
