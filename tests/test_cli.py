@@ -203,7 +203,8 @@ def test_fit_names_the_file_of_a_frame_that_does_not_look_like_a_deformation(cap
     frames = bar.frames.copy()
     frames[6] = frames[6][np.random.default_rng(0).permutation(bar.n_verts)]
     io.save_sequence(tmp_path / "data", type(bar)("bar", bar.faces, bar.rest, frames))
-    with pytest.warns(meshae.sequence.SuspectFramesWarning, match=r"1 training frames .* frame 6: its median edge"):
+    with pytest.warns(meshae.sequence.SuspectFramesWarning,
+                      match=r"1 training frame does not look like a deformation .* frame 6: its median edge"):
         meshae.fit(io.load_sequence(tmp_path / "data"), n_components=2, steps=1, progress=False)
     assert cli.main(["fit", str(tmp_path / "data"), "-K", "2", "--out", str(tmp_path / "run"), "--steps", "5",
                      "--no-baselines", "--quiet"]) == 0
@@ -298,6 +299,22 @@ def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option
     assert json.loads((out / "report.json").read_text())["settings"][option] == value
 
 
+def test_fit_batch_size_and_learning_rate_reach_the_library(tmp_path, data_dir, monkeypatch):
+    """--batch-size and --learning-rate are fit's batch_size and learning_rate (recorded in the model's settings);
+    left out, fit's own defaults (the full batch, 1e-3) apply."""
+    seen = []
+    fit = mm.fit
+    monkeypatch.setattr(mm, "fit", lambda *a, **kw: (seen.append(kw), fit(*a, **kw))[1])
+    out = tmp_path / "run"
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
+                     "--batch-size", "4", "--learning-rate", "2e-3", "--test-every", "5"]) == 0
+    settings = mm.Model.load(out / "model.npz").settings
+    assert (settings["batch_size"], settings["learning_rate"]) == (4, 2e-3)
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "1", "--quiet", "--force"]) == 0
+    assert seen[-1]["batch_size"] is None and "learning_rate" not in seen[-1]
+    assert mm.Model.load(out / "model.npz").settings["learning_rate"] == 1e-3
+
+
 def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
     out = str(tmp_path / "o")
     run_user_error(capsys, ["fit", str(tmp_path / "nowhere"), "-K", "2", "--out", out], "no such file")
@@ -309,6 +326,15 @@ def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
                    "--layers 2")
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-every", "1"],
                    "at least 2")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--batch-size", "9", "--test-every", "5"],
+                   "--batch-size 9 is more than the 8 training shapes")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--batch-size", "4", "--optimizer",
+                            "lbfgs"], "drop --batch-size")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--learning-rate", "1e-2", "--optimizer",
+                            "lbfgs"], "drop --learning-rate")
+    for bad in ("0", "-1e-3", "nan", "x"):
+        run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--learning-rate", bad],
+                       "--learning-rate")
     other = data_gen.bumps(n_verts=200, n_frames=1)
     mixed = tmp_path / "mixed"
     io.save_sequence(mixed, other)

@@ -433,8 +433,13 @@ def test_a_training_frame_collapsed_to_a_point_warns(bar):
     frames = bar.frames.copy()
     frames[2] = 7.0
     seq = meshae.MeshSequence("bar", bar.faces, bar.rest, frames)
-    with pytest.warns(RuntimeWarning, match=r"1 training frames have every vertex at the same point \(frames \[2\]\)"):
+    with warnings.catch_warnings(record=True) as caught:   # said once: not again as a suspect frame
+        warnings.simplefilter("always")
         mm.fit(seq, n_components=3, steps=1, progress=False)
+    ours = [str(w.message) for w in caught if str(w.message).startswith("meshae.")]
+    assert len(ours) == 1 and "1 training frame has every vertex at the same point (frames [2])" in ours[0], ours
+    assert meshae.sequence.suspect_frames(bar.rest, frames, bar.faces) == {
+        2: "at least half of its edges have length 0 (vertices merged, or the whole frame at one point?)"}
     assert meshae.sequence.collapsed_to_a_point(frames).tolist() == [m == 2 for m in range(len(frames))]
     assert not meshae.sequence.collapsed_to_a_point(bar.frames * 1e-12).any()   # small is not collapsed
 

@@ -137,6 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
                    "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's; a "
                    "whole fit took 2 to 13 times as long on the course's meshes)")
+    p.add_argument("--batch-size", type=_positive_int, metavar="B", help="Adam on B training shapes per step, "
+                   "drawn afresh at every step (seeded by --seed), instead of all of them (the authors' full batch, "
+                   "the default): a step's time grows with B, for sequences of many frames. Not with lbfgs")
+    p.add_argument("--learning-rate", type=_positive_float, metavar="LR", help="Adam's learning rate (default "
+                   "1e-3, the authors'); lbfgs takes its step lengths from its line search")
     p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
                    "weights) or pca (start where the network's linear part is PCA of the training features, "
                    "squashed by the decoder's tanh; one layer only: after 2000 Adam steps the held-out error was from "
@@ -205,6 +210,16 @@ def _common(p):
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value > 0 and np.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def _count(text: str) -> int:
     try:
         value = int(text)
@@ -254,6 +269,9 @@ def cmd_fit(args) -> None:
 
     if args.init == "pca" and args.layers != 1:
         raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
+    if args.optimizer == "lbfgs" and (args.batch_size or args.learning_rate):
+        raise UsageError("--optimizer lbfgs uses every training shape and takes its step lengths from its line "
+                         f"search: drop {'--batch-size' if args.batch_size else '--learning-rate'}")
     out = _check_fresh(args.out, args.force, allowed=_resumed_checkpoints(args.out, args.resume))
     started = time.perf_counter()
     seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
@@ -276,6 +294,8 @@ def cmd_fit(args) -> None:
         train, test = np.arange(n), np.arange(0)
     if len(train) < 2:
         raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
+    if args.batch_size and args.batch_size > len(train):
+        raise UsageError(f"--batch-size {args.batch_size} is more than the {len(train)} training shapes")
     files = io.frame_files(_data_arg(args.data), rest=args.reference)
     load_warnings = [f"meshae fit: {files[m]}: {why}; it is trained on as it is" for m, why in
                      suspect_frames(seq.rest, seq.frames, seq.faces).items()]
@@ -290,7 +310,8 @@ def cmd_fit(args) -> None:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                       optimizer=args.optimizer, init=args.init, progress=not args.quiet,
+                       optimizer=args.optimizer, init=args.init, progress=not args.quiet, batch_size=args.batch_size,
+                       **({"learning_rate": args.learning_rate} if args.learning_rate else {}),
                        checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1, keep_checkpoints=1,
                        resume=args.resume)
     ours = [w for w in caught if str(w.message).startswith("meshae.")]

@@ -852,13 +852,15 @@ def _training_features(seq: MeshSequence, features, weights: str) -> np.ndarray:
     """The unscaled ACAP features (N, V, 9) of the training shapes: computed, or the caller's, checked."""
     collapsed = np.flatnonzero(collapsed_to_a_point(seq.frames))
     if collapsed.size:  # finite features (S = 0, an arbitrary R), so not an error, but hardly a shape to learn
-        warnings.warn(f"meshae.fit: {collapsed.size} training frames have every vertex at the same point (frames "
+        warnings.warn(f"meshae.fit: {_frames(collapsed.size)} every vertex at the same point (frames "
                       f"{collapsed[:5].tolist()}{' ...' if collapsed.size > 5 else ''}); their features carry no "
                       "rotation and stretch the scaler's range: drop them unless the collapse is meant",
                       RuntimeWarning, stacklevel=3)
-    suspect = suspect_frames(seq.rest, seq.frames, seq.faces)
+    # a collapsed frame is suspect too, but said once, above
+    suspect = {m: why for m, why in suspect_frames(seq.rest, seq.frames, seq.faces).items() if m not in collapsed}
     if suspect:   # trained on as given, but a scrambled or glitched export is more likely than such a shape
-        warnings.warn(f"meshae.fit: {len(suspect)} training frames do not look like deformations of the rest shape: "
+        count = _frames(len(suspect), "do not look like deformations", "does not look like a deformation")
+        warnings.warn(f"meshae.fit: {count} of the rest shape: "
                       + "; ".join(f"frame {m}: {why}" for m, why in list(suspect.items())[:3])
                       + ("; ..." if len(suspect) > 3 else ""), SuspectFramesWarning, stacklevel=3)
     feats = acap.features(seq.rest, seq.frames, seq.faces, weights=weights) if features is None else features
@@ -866,6 +868,10 @@ def _training_features(seq: MeshSequence, features, weights: str) -> np.ndarray:
     if len(feats) != seq.n_frames:
         raise ValueError(f"fit: {len(feats)} feature frames for {seq.n_frames} shapes")
     return feats
+
+
+def _frames(n: int, plural: str = "have", singular: str = "has") -> str:
+    return f"{n} training frame {singular}" if n == 1 else f"{n} training frames {plural}"
 
 
 def _support_weights(seq: MeshSequence, distances, d_min: float, d_max: float):

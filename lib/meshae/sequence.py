@@ -181,7 +181,10 @@ def suspect_frames(rest: np.ndarray, frames: np.ndarray, faces: np.ndarray) -> d
     why = {}
     for m in np.flatnonzero((median > SUSPECT_MEDIAN_STRETCH) | (median < 1 / SUSPECT_MEDIAN_STRETCH)
                             | (largest > SUSPECT_LARGEST_STRETCH)):
-        if not 1 / SUSPECT_MEDIAN_STRETCH <= median[m] <= SUSPECT_MEDIAN_STRETCH:
+        if median[m] == 0:   # "0 times as long" would hide what happened
+            why[int(m)] = ("at least half of its edges have length 0 (vertices merged, or the whole frame at one "
+                           "point?)")
+        elif not 1 / SUSPECT_MEDIAN_STRETCH <= median[m] <= SUSPECT_MEDIAN_STRETCH:
             why[int(m)] = (f"its median edge is {median[m]:.3g} times as long as at rest (the vertices in another "
                            "order, or other units?)")
         else:
