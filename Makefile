@@ -42,11 +42,14 @@ unit: install
 notebooks: install
 	MESHAE_FAST=1 $(PY) -m pytest notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600
 
+# ipykernel >= 7.3 warns at every start of a kernel over plain TCP; its kernelspec declares CurveZMQ, so where
+# pyzmq has it (PyPI's wheels do) "auto" encrypts the channels and each notebook prints one line, not three.
 run: install
 	@mkdir -p $(BUILD)
-	@set -e; for nb in $(NOTEBOOKS); do \
+	@set -e; enc=$$($(PY) -c 'import zmq; print("--KernelManager.transport_encryption=auto" if zmq.has("curve") else "")'); \
+	for nb in $(NOTEBOOKS); do \
 	  echo "executing $$nb"; \
-	  $(PY) -m jupyter nbconvert --to notebook --execute --log-level=WARN \
+	  $(PY) -m jupyter nbconvert --to notebook --execute --log-level=WARN $$enc \
 	    --ExecutePreprocessor.kernel_name=$(KERNEL) --ExecutePreprocessor.timeout=1800 \
 	    --output-dir $(BUILD) "$$nb"; \
 	  $(PY) -m jupyter nbconvert --to html --log-level=ERROR --output-dir $(BUILD) "$(BUILD)/$$(basename $$nb)"; \

@@ -80,6 +80,22 @@ vertex-major copy of C for that mean (XLA fuses the transposes back into the gat
 batched product; and a channel-major first layer (its forward 2x faster alone, forward and gradient together
 1.5x slower). One comparison put the first two together at 0.91 of the step, another with five variants
 interleaved at 0.97-1.05: within what runs vary by, so none is in the library.
+
+Tried 2026-12-18 and not adopted (prototypes compiled beside the library's step in one process, interleaved rounds;
+another job shared the machine, so only the ratios mean anything). Alone, the (K V, 9) x (9, 9) channel products
+of the decoder's first layer looked slow: 1.65 ms for a 110000 x 9 x 9 product, against 0.68 ms grouped two
+vertices at a time (a (K V / 2, 18) x kron(I_2, W) product), 0.67 ms as nine fused multiply-adds and 0.39 ms
+channel-major; and moving C to vertex-major for its 1-ring mean cost 2.0-2.2 ms, where the mean itself on
+contiguous (V, 9 K) rows took 0.6-0.7 ms. Inside the step none of it helped: the grouped products 40-49 ms
+(kron(I_4, W) 39-50 ms) against 35-49 ms for the library's step, the multiply-adds 185-229 ms (XLA fused them into
+their consumers and recomputed them), and C kept vertex-major as the parameter itself, (V, 9, K), so that both
+1-ring means are contiguous row gathers, 61-69 ms with einsum channel products against 45-48 ms (a broadcast-sum
+form: 2.4x slower). The trace (jax.profiler, perfetto JSON) shows why separate timings mislead here: XLA runs
+independent kernels of the step concurrently on the two cores, so per-kernel durations overlap and sum to more
+than the step. A bound from the pieces timed alone at memory speed (the six products 12.5 ms, the channel
+products and both 1-ring means about 3 ms, the first layer about 1.2 ms, five or six elementwise passes over
+(70, 19800) about 3 ms, Adam 1.1 ms) is about 21 ms, 3.8x the flop floor: on this CPU even kernels that ran at
+the memory rate would not bring the step within 3x, because the skinny products with C alone are 2.25x.
 """
 
 from __future__ import annotations
