@@ -299,6 +299,29 @@ def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option
     assert json.loads((out / "report.json").read_text())["settings"][option] == value
 
 
+def test_fit_splocs_reports_the_papers_baselines(capsys, tmp_path, data_dir, bar):
+    """--splocs: report.json gives SPLOCS on positions and on ACAP features at the model's K (here above the 8
+    training shapes, where PCA stops at 8), the same numbers as meshae.baselines.SPLOCS fitted here, and the last
+    line says them; with --no-baselines it is refused."""
+    from meshae import baselines
+
+    out = tmp_path / "run"
+    assert cli.main(["fit", str(data_dir), "-K", "9", "--out", str(out), "--steps", "2", "--test-every", "5",
+                     "--splocs"]) == 0
+    said = capsys.readouterr().err
+    linear = json.loads((out / "report.json").read_text())["baselines"]
+    train, test = np.setdiff1d(np.arange(10), [4, 9]), np.array([4, 9])
+    assert (linear["n_components"], linear["splocs_components"]) == (8, 9)
+    for space in ("positions", "acap"):
+        method = baselines.SPLOCS(space=space).fit(bar.subset(train), 9)
+        for split, idx in (("train", train), ("test", test)):
+            expected = metrics.e_rms(bar.frames[idx], method.reconstruct(bar.frames[idx]))
+            assert linear[f"splocs_{space}"][split] == pytest.approx(expected, rel=1e-9)
+    assert f"SPLOCS at K=9, E_rms held out: on positions {linear['splocs_positions']['test']:.3f}" in said
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--splocs",
+                            "--no-baselines"], "--splocs adds to the baselines")
+
+
 def test_fit_batch_size_and_learning_rate_reach_the_library(tmp_path, data_dir, monkeypatch):
     """--batch-size and --learning-rate are fit's batch_size and learning_rate (recorded in the model's settings);
     left out, fit's own defaults (the full batch, 1e-3) apply."""

@@ -3,8 +3,9 @@
 ``python -m meshae SUBCOMMAND ...`` or the console script ``meshae``::
 
     meshae fit DATA... --components K --out DIR [--steps N] [--seed S] [--layers L]
+                       [--optimizer adam|lbfgs] [--init normal|pca] [--batch-size B] [--learning-rate LR]
                        [--test-every k | --train-every k] [--align] [--reference FILE] [--no-baselines]
-                       [--force]
+                       [--splocs] [--checkpoint-every N] [--resume CHECKPOINT] [--force]
     meshae reconstruct --model DIR/model.npz DATA... --out DIR2 [--align] [--force]
     meshae synthesize --model DIR/model.npz --weights 3=1.0,7=0.5 --out new.obj [--png new.png] [--force]
     meshae components --model DIR/model.npz --out DIR3 [--force]
@@ -169,6 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-baselines", dest="baselines", action="store_false", help="skip the linear baselines "
                    "(by default report.json also gives E_rms of PCA on positions and PCA on ACAP features at the "
                    "same K, fitted on the same training shapes, to compare the autoencoder with)")
+    p.add_argument("--splocs", action="store_true", help="also fit SPLOCS (Neumann et al. 2013, the reference "
+                   "defaults) on positions and on ACAP features with K components on the training shapes, the "
+                   "sparse localized baselines of the paper's Table 1, and give their E_rms too (1.4 s and 3.9 s "
+                   "at 2.2k vertices, 70 shapes, K = 50)")
     _common(p)
     p.set_defaults(run=cmd_fit)
 
@@ -269,6 +274,8 @@ def cmd_fit(args) -> None:
 
     if args.init == "pca" and args.layers != 1:
         raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
+    if args.splocs and not args.baselines:
+        raise UsageError("--splocs adds to the baselines that --no-baselines leaves out: give one of them")
     if args.optimizer == "lbfgs" and (args.batch_size or args.learning_rate):
         raise UsageError("--optimizer lbfgs uses every training shape and takes its step lengths from its line "
                          f"search: drop {'--batch-size' if args.batch_size else '--learning-rate'}")
@@ -339,7 +346,7 @@ def cmd_fit(args) -> None:
     _save_model(model, codes, out)
     comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet)
     written = time.perf_counter()
-    linear = _baseline_errors(seq, train, test, args.components) if args.baselines else None
+    linear = _baseline_errors(seq, train, test, args.components, args.splocs) if args.baselines else None
     report = {
         "data": [str(d) for d in args.data], "name": seq.name, "n_verts": seq.n_verts, "n_faces": seq.n_faces,
         "n_shapes": n, "train": train.tolist(), "test": test.tolist(), "align": bool(args.align),
@@ -373,6 +380,10 @@ def cmd_fit(args) -> None:
         split, which = ("test", "held out") if "test" in error else ("train", "training")
         _say(args, f"fit: linear baselines at K={linear['n_components']}, E_rms {which}: PCA on positions "
                    f"{linear['pca_positions'][split]:.3f}, PCA on ACAP features {linear['pca_acap'][split]:.3f}")
+        if args.splocs:
+            _say(args, f"fit: SPLOCS at K={linear['splocs_components']}, E_rms {which}: on positions "
+                       f"{linear['splocs_positions'][split]:.3f}, on ACAP features "
+                       f"{linear['splocs_acap'][split]:.3f}")
 
 
 def _worse_than_mean_shape(model_error: float, mean_shape_error: float) -> str | None:
@@ -397,20 +408,35 @@ def _mean_shape_errors(seq, train, test) -> dict:
     return out
 
 
-def _baseline_errors(seq, train, test, n_components: int) -> dict:
+def _baseline_errors(seq, train, test, n_components: int, splocs: bool = False) -> dict:
     """E_rms of PCA on positions and PCA on scaled ACAP features fitted on the training shapes, at the model's K
     (at most the number of training shapes, as many directions as exist): the linear bases the course compares
-    the autoencoder with (notebook 06's quality table), on the user's own data."""
-    from . import baselines, metrics
+    the autoencoder with (notebook 06's quality table), on the user's own data. With ``splocs``, also SPLOCS on
+    positions and on ACAP features with the model's K (a sparse dictionary may have more components than shapes):
+    the paper's own baselines (notebook 09)."""
+    from . import baselines
 
     k = min(n_components, len(train))
     out = {"n_components": k, "note": "PCA around the training mean, fitted on the training shapes; E_rms as "
            "for the autoencoder"}
-    for name, space in [("pca_positions", "positions"), ("pca_acap", "acap")]:
-        pca = baselines.PCA(space=space).fit(seq.subset(train), k)
-        out[name] = {"train": metrics.e_rms(seq.frames[train], pca.reconstruct(seq.frames[train]))}
-        if len(test):
-            out[name]["test"] = metrics.e_rms(seq.frames[test], pca.reconstruct(seq.frames[test]))
+    methods = [("pca_positions", baselines.PCA(space="positions"), k), ("pca_acap", baselines.PCA(space="acap"), k)]
+    if splocs:
+        out["splocs_components"] = n_components
+        out["splocs_note"] = ("SPLOCS (Neumann et al. 2013) with the reference defaults, fitted on the training "
+                              "shapes; unseen shapes by least-squares weights")
+        methods += [("splocs_positions", baselines.SPLOCS(space="positions"), n_components),
+                    ("splocs_acap", baselines.SPLOCS(space="acap"), n_components)]
+    for name, method, n in methods:
+        out[name] = _method_errors(method.fit(seq.subset(train), n), seq, train, test)
+    return out
+
+
+def _method_errors(method, seq, train, test) -> dict:
+    from . import metrics
+
+    out = {"train": metrics.e_rms(seq.frames[train], method.reconstruct(seq.frames[train]))}
+    if len(test):
+        out["test"] = metrics.e_rms(seq.frames[test], method.reconstruct(seq.frames[test]))
     return out
 
 
