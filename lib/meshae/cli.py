@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--splocs", action="store_true", help="also fit SPLOCS (Neumann et al. 2013, the reference "
                    "defaults) on positions and on ACAP features with K components on the training shapes, the "
                    "sparse localized baselines of the paper's Table 1, and give their E_rms too (1.4 s and 3.9 s "
-                   "at 2.2k vertices, 70 shapes, K = 50)")
+                   "at 2.2k vertices, 70 shapes, K = 50; 22 s and 40 s at 20k vertices)")
     _common(p)
     p.set_defaults(run=cmd_fit)
 

@@ -27,8 +27,8 @@ holds three arrays of that size at most (these distances, JAX's copy of them and
 the Lambda matrix made from them), so :data:`MAX_VERTS` = 40,000 keeps them within
 24 GB (3 x 6.4 GB); larger meshes are refused with a :class:`meshae.MeshError`
 up front rather than failing half-way. Time grows like V^2 (V solves of cost ~V):
-0.8 s at 2.2k and 3.7 s at 4.6k vertices here, so tens of minutes near the limit
-(extrapolated, not measured).
+0.8 s at 2.2k, 3.7 s at 4.6k and 69 s at 20k vertices here (the 20k run peaked at 5.2 GB
+through training), so five minutes or more near the limit (extrapolated, not measured).
 
 Taught in notebook 05 (``05_sparsity_weights.ipynb``).
 """
