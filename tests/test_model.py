@@ -564,6 +564,22 @@ def test_pca_start_generalises_better_and_stays_local(held_out):
     assert in_support(warm) > max(0.85, in_support(model)), (in_support(warm), in_support(model))
 
 
+def test_with_fewer_training_poses_than_joint_angles_local_components_beat_pca():
+    """The paper's regime, K >= N_train: 12 poses of the body (ten joints, 20 angles) for training, 16 unseen poses
+    that move the limbs in new combinations. PCA has 12 directions; 30 local components from the PCA start
+    (1000 Adam steps) combine where they cannot: measured 34.4 against 61.7 (positions) and 83.6 (ACAP).
+    Notebook 06, "Where locality pays", at full length; benchmarks/few_shapes.py for more sizes."""
+    body = data_gen.articulated(n_verts=400, n_frames=28, seed=0)
+    few, truth = body.subset(np.arange(12)), body.frames[12:]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        model = mm.fit(few, n_components=30, steps=1000, init="pca", progress=False)
+    ae = metrics.e_rms(truth, model.reconstruct(truth))
+    pos = metrics.e_rms(truth, baselines.PCA().fit(few, 12).reconstruct(truth))
+    feat = metrics.e_rms(truth, baselines.PCA(space="acap").fit(few, 12).reconstruct(truth))
+    assert ae < 0.7 * min(pos, feat), (ae, pos, feat)
+
+
 @pytest.mark.xfail(strict=True, reason="measured: with the authors' settings the autoencoder does NOT beat PCA at "
                    "equal K < N_train on held-out frames (here E_rms ~25 against 2.8 for PCA on positions and 1.6 "
                    "for PCA on ACAP features); see notebooks/06_training.ipynb. Strict: an XPASS flags a change.")
