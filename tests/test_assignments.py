@@ -490,3 +490,14 @@ def test_make_assignments_target():
     assert "\nassignments:" in make and "meshae.assignments" in make
     assert "assignments" in make.split(".PHONY:", 1)[1].split("\n", 1)[0]
     assert "assignments/" in (ROOT / ".gitignore").read_text().split()
+
+
+def test_a_bare_raise_of_another_error_is_not_open():
+    """Only the stub's own bare ``raise NotImplementedError`` keeps an exercise open; a finished function that
+    guards a case with a bare ``raise ValueError`` is done (calling it open would skip every cell that needs it)."""
+    def guards_with_a_bare_raise(x):
+        if x is None:
+            raise ValueError
+        return x + 1
+
+    assert not asg.is_open("f", {"f": guards_with_a_bare_raise})

@@ -438,3 +438,36 @@ def test_a_cell_that_stopped_after_defining_the_function_is_said_beside_the_grad
 def test_a_failed_exercise_whose_cell_stopped_early_keeps_its_count():
     report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: np.zeros_like(d), "cell 3 hung")
     assert report["message"].startswith("2 of 2 checks failed; its cell did not run to the end: cell 3 hung")
+
+
+def test_a_write_into_a_sparse_matrix_inside_an_argument_fails():
+    """reconstruction_rhs gets the RestGeometry, whose W holds the c_ij as a scipy CSR matrix: scaling
+    ``geom.W.data`` in place (a right answer otherwise) corrupts the notebook's geometry for every later cell."""
+    def scales_w_in_place(geom, T):
+        out = acap.reconstruction_rhs(geom, T)
+        geom.W.data *= 2.0
+        return out
+
+    report = checks.run_exercise("reconstruction_rhs", scales_w_in_place)
+    first = report["checks"][0]
+    assert not report["passed"] and first["message"].startswith("reconstruction_rhs changed its input geom.W.data "
+                                                                "in place"), first
+
+    def reorders_w_in_place(geom, T):     # the structure too: a swap of two stored column indices
+        out = acap.reconstruction_rhs(geom, T)
+        geom.W.indices[[0, 1]] = geom.W.indices[[1, 0]]
+        return out
+
+    first = checks.run_exercise("reconstruction_rhs", reorders_w_in_place)["checks"][0]
+    assert first["message"].startswith("reconstruction_rhs changed its input geom.W.indices in place"), first
+
+
+def test_a_gradient_right_only_for_a_batch_fails_the_single_frame_check():
+    """Notebook 01 calls deformation_gradients with one (V, 3) frame; an answer that is right for (N, V, 3) but
+    drops the batch axis of a single frame (shape (V, 3, 3)) fails that check, and only that one."""
+    def no_batch_axis_for_one_frame(rest, frames, faces, normal_weight=1.0, deformed_length=True):
+        T = checks._dg_reference(rest, frames, faces, normal_weight=normal_weight, deformed_length=deformed_length)
+        return T[0] if np.ndim(frames) == 2 else T
+
+    report = checks.run_exercise("deformation_gradients", no_batch_axis_for_one_frame)
+    assert [c["check"] for c in report["checks"] if not c["passed"]] == ["one (V, 3) frame"], report

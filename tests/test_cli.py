@@ -188,6 +188,12 @@ def test_ctrl_c_without_checkpoints_says_nothing_was_kept(capsys, data_dir, tmp_
                             "-1"], "--checkpoint-every: must be >= 0, got -1")
 
 
+def test_options_are_whole_names_only(capsys, data_dir, tmp_path):
+    """An abbreviated option is refused: the command printed after Ctrl-C replaces --resume by its name."""
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "o"), "--res", "x"],
+                   "unrecognized arguments: --res")
+
+
 def test_the_mean_shape_warning_starts_exactly_where_the_model_is_worse():
     """The threshold itself: a model a thousandth worse than the mean shape is warned about, one a thousandth
     better or equal is not (a check loosened to "twice as bad" would pass the 1-step fit above unnoticed)."""
@@ -619,3 +625,73 @@ def test_python_dash_m_meshae_help():
     assert done.returncode == 0, done.stderr
     for command in ("fit", "reconstruct", "synthesize", "components"):
         assert command in done.stdout
+
+
+def test_the_continue_command_replaces_every_earlier_resume_and_keeps_the_rest():
+    """Ctrl-C in a run that was itself resumed: the printed command drops the old --resume (both spellings) and
+    keeps every other option in its place, so it is the user's command with only the checkpoint changed; 130 is
+    the exit status shells give Ctrl-C; a run stopped before its first step has no command to continue."""
+    from argparse import Namespace
+    from pathlib import Path
+
+    argv = ["fit", "data", "--resume", "old/step_000005.npz", "-K", "4", "--resume=older/checkpoints", "--out",
+            "run dir", "--steps", "12", "--quiet"]
+    done, command = cli._resume_hint(mm.TrainingInterrupted(7, Path("run dir/checkpoints/step_000007.npz")),
+                                     Namespace(steps=12, argv=argv))
+    assert done == " after 7 of 12 steps, which are saved in run dir/checkpoints/step_000007.npz"
+    assert shlex.split(command) == ["meshae", "fit", "data", "-K", "4", "--out", "run dir", "--steps", "12",
+                                    "--quiet", "--resume", "run dir/checkpoints/step_000007.npz"]
+    assert cli._resume_hint(mm.TrainingInterrupted(0, None), Namespace(steps=12, argv=argv)) == \
+        (" before the first of 12 steps was done", "")
+    assert cli._resume_hint(KeyboardInterrupt(), Namespace(steps=12, argv=argv)) == ("", "")
+    assert cli.INTERRUPTED == 130
+
+
+def test_ctrl_c_from_the_console_prints_the_command_it_was_run_with(capsys, data_dir, tmp_path, monkeypatch):
+    """The console script calls main() without argv: the continuing command is built from sys.argv."""
+    out = tmp_path / "run"
+    argv = ["fit", str(data_dir), "-K", "2", "--steps", "6", "--checkpoint-every", "5", "--no-baselines", "--quiet",
+            "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", ["meshae", *argv])
+    _interrupt_step(monkeypatch, 3)
+    assert cli.main() == cli.INTERRUPTED
+    command = capsys.readouterr().err.splitlines()[-1].strip()
+    assert shlex.split(command) == ["meshae", *argv, "--resume", str(out / "checkpoints" / "step_000002.npz")]
+
+
+def test_resuming_needs_no_force_only_for_the_output_folders_own_checkpoints(tmp_path):
+    """What --out may already hold without --force when resuming: its checkpoints folder, when the checkpoint
+    resumed from (a file or the folder) is in it; not when resuming from elsewhere (those checkpoints are
+    another run's, which the cleanup after training would remove), nor without --resume."""
+    out = tmp_path / "run"
+    assert cli._resumed_checkpoints(out, out / "checkpoints") == ("checkpoints",)
+    assert cli._resumed_checkpoints(out, out / "checkpoints" / "step_000007.npz") == ("checkpoints",)
+    assert cli._resumed_checkpoints(out, tmp_path / "other" / "checkpoints" / "step_000007.npz") == ()
+    assert cli._resumed_checkpoints(out, tmp_path / "other" / "checkpoints") == ()
+    assert cli._resumed_checkpoints(out, None) == ()
+
+
+def test_force_with_resume_from_the_folder_being_replaced_keeps_that_checkpoint(tmp_path, data_dir):
+    """--force clears an earlier run's checkpoints, but not the one it is told to resume from (given as the
+    folder: its latest): the finished 3-step run trains on to 5 steps, its first 3 steps its own."""
+    out = tmp_path / "run"
+    argv = ["fit", str(data_dir), "-K", "2", "--checkpoint-every", "2", "--no-baselines", "--quiet", "--out",
+            str(out)]
+    assert cli.main(argv + ["--steps", "3"]) == 0
+    first = mm.Model.load(out / "model.npz")
+    assert cli.main(argv + ["--steps", "5", "--force", "--resume", str(out / "checkpoints")]) == 0
+    longer = mm.Model.load(out / "model.npz")
+    assert len(longer.history["total"]) == 5 and np.array_equal(longer.history["total"][:3], first.history["total"])
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000005.npz"]
+
+
+def test_a_batch_of_every_training_shape_is_allowed_and_an_infinite_rate_refused(capsys, tmp_path, data_dir):
+    """--batch-size may equal the number of training shapes (8 here: the full batch, drawn in a new order); an
+    infinite --learning-rate is refused by the option itself, like 0 or nan."""
+    out = tmp_path / "run"
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "1", "--quiet", "--no-baselines",
+                     "--batch-size", "8", "--test-every", "5", "--checkpoint-every", "0"]) == 0
+    assert mm.Model.load(out / "model.npz").settings["batch_size"] == 8
+    capsys.readouterr()
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--learning-rate", "inf"],
+                   "--learning-rate: must be a positive number, got inf")

@@ -593,3 +593,24 @@ def test_autoencoder_beats_pca_on_unseen_frames(held_out):
     pos = metrics.e_rms(truth, baselines.PCA().fit(seq.subset(train), K).reconstruct(truth))
     feat = metrics.e_rms(truth, baselines.PCA(space="acap").fit(seq.subset(train), K).reconstruct(truth))
     assert ae < pos and ae < feat, (ae, pos, feat)
+
+
+def test_an_interrupt_names_the_latest_checkpoint_when_all_are_kept_and_none_before_the_first_step(bar, tmp_path,
+                                                                                                   monkeypatch):
+    """With every checkpoint kept (keep_checkpoints=None, fit's default), Ctrl-C during step 7 still names the file
+    of the 6 steps done, not the run's first checkpoint (step 4's); Ctrl-C before the first step of a fresh run
+    writes nothing (no step_000000.npz to resume from) and names no file."""
+    kw = dict(n_components=3, progress=False, checkpoint_every=4)
+    with monkeypatch.context() as m:
+        _interrupt_at(m, "step", 7)
+        with pytest.raises(mm.TrainingInterrupted) as caught:
+            mm.fit(bar, steps=10, checkpoint_dir=tmp_path / "all", **kw)
+    assert caught.value.step == 6 and caught.value.checkpoint == tmp_path / "all" / "step_000006.npz"
+    assert sorted(p.name for p in (tmp_path / "all").iterdir()) == ["step_000004.npz", "step_000006.npz"]
+    with monkeypatch.context() as m:
+        _interrupt_at(m, "step", 1)
+        with pytest.raises(mm.TrainingInterrupted) as caught:
+            mm.fit(bar, steps=10, checkpoint_dir=tmp_path / "none", **kw)
+    assert caught.value.step == 0 and caught.value.checkpoint is None
+    assert str(caught.value) == "training interrupted after 0 steps"
+    assert not (tmp_path / "none").exists() or not list((tmp_path / "none").iterdir())

@@ -755,7 +755,9 @@ def _arrays_in(value, path: str, depth: int = 0):
         for k in value.__dataclass_fields__:
             yield from _arrays_in(getattr(value, k, None), f"{path}.{k}", depth + 1)
     elif hasattr(value, "tocsr") and isinstance(getattr(value, "data", None), np.ndarray):   # scipy sparse
-        yield from _arrays_in(value.data, f"{path}.data", depth + 1)
+        for part in ("data", "indices", "indptr", "row", "col", "offsets"):   # CSR/CSC, COO and DIA keep these
+            if isinstance(getattr(value, part, None), np.ndarray):
+                yield from _arrays_in(getattr(value, part), f"{path}.{part}", depth + 1)
 
 
 def _unchanged_inputs(function: str, candidate):

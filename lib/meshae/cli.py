@@ -63,6 +63,11 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    # Whole option names only: the command printed after Ctrl-C replaces --resume by name, and an abbreviation
+    # (--res, --comp) would also stop meaning the same option the day another option shares its prefix.
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, allow_abbrev=False, **kwargs)
+
     def error(self, message):
         raise UsageError(f"{self.prog}: {message}")
 
