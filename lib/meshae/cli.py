@@ -323,8 +323,9 @@ def cmd_fit(args) -> None:
                        checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1, keep_checkpoints=1,
                        resume=args.resume)
     ours = [w for w in caught if str(w.message).startswith("meshae.")]
+    final_checkpoint = mm.latest_checkpoint(checkpoints) if checkpoints else None
     if checkpoints:   # the folder keeps the latest only, the one resumed from included when it lies there
-        _remove_checkpoints(checkpoints, keep=mm.latest_checkpoint(checkpoints))
+        _remove_checkpoints(checkpoints, keep=final_checkpoint)
     for w in caught:
         if w not in ours:   # other libraries' warnings pass through as they would have
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
@@ -356,7 +357,7 @@ def cmd_fit(args) -> None:
         "loss": {k: {"first": float(v[0]), "last": float(v[-1]), "min": float(np.min(v))}
                  for k, v in model.history.items() if len(v)},
         "resumed_from": str(args.resume) if args.resume else None,
-        "checkpoint": str(mm.latest_checkpoint(checkpoints)) if checkpoints else None,
+        "checkpoint": str(final_checkpoint) if final_checkpoint else None,
         "e_rms": error, "e_rms_mean_shape": mean_shape,
         "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed, in the files' units "
                       "(x 1000); e_rms_mean_shape: the same for the training shapes' mean shape taken for every shape, "
@@ -700,7 +701,7 @@ def _remove_checkpoints(folder: Path, keep) -> None:
     keep = None if keep is None else Path(keep)
     if keep is not None and keep.is_dir():
         keep = mm.latest_checkpoint(keep)
-    for p in folder.glob("step_*.npz"):
+    for p in folder.glob(mm._CHECKPOINT_GLOB):   # the library's own pattern for its checkpoint files
         if keep is None or not p.samefile(keep):
             p.unlink()
 
