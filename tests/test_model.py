@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -514,6 +516,126 @@ def test_truncated_or_foreign_model_files_are_refused(trained, bar, tmp_path):
         mm.Model.load(tmp_path / "plain.npz")
     with pytest.raises(MeshError, match="no such"):
         mm.Model.load(tmp_path / "missing.npz")
+
+
+# --- the cache of fitted models -----------------------------------------------------------------------------
+
+def _same_model(a: mm.Model, b: mm.Model, clocks: bool = True) -> bool:
+    """Every array a model file holds is equal (with ``clocks=False``, but for the seconds training took)."""
+    arrays_a, arrays_b = a.to_arrays(), b.to_arrays()
+    keys = [k for k in arrays_a if clocks or k not in ("train_seconds", "timings")]
+    return arrays_a.keys() == arrays_b.keys() and all(np.array_equal(arrays_a[k], arrays_b[k]) for k in keys)
+
+
+def test_a_cached_fit_is_loaded_not_trained_and_is_bitwise_the_trained_model(bar, tmp_path, monkeypatch):
+    first = mm.fit(bar, n_components=4, steps=30, progress=False, cache_dir=tmp_path)
+    [stored] = tmp_path.glob("fit-*.npz")
+    monkeypatch.setattr(mm, "make_step", lambda *a, **k: pytest.fail("a cached fit trained again"))
+    again = mm.fit(bar, n_components=4, steps=30, progress=False, cache_dir=tmp_path,
+                   features=acap.features(bar.rest, bar.frames, bar.faces))   # the same features, given
+    assert _same_model(again, first) and again.train_seconds == first.train_seconds
+    assert list(tmp_path.glob("fit-*.npz")) == [stored]
+
+
+@pytest.mark.parametrize("change", ["frame", "rest", "seed", "steps", "distances", "code"])
+def test_a_cached_fit_is_not_loaded_for_other_data_settings_or_code(bar, tmp_path, monkeypatch, change):
+    feats = acap.features(bar.rest, bar.frames, bar.faces)   # given to both fits, so only `change` differs
+    mm.fit(bar, n_components=3, steps=5, progress=False, cache_dir=tmp_path, features=feats)
+    seq, kw = bar, {}
+    if change == "frame":
+        frames = bar.frames.copy()
+        frames[1, 0, 0] += 1e-9
+        seq = meshae.MeshSequence(bar.name, bar.faces, bar.rest, frames)
+        feats = acap.features(bar.rest, frames, bar.faces)
+    elif change == "rest":   # the same features, but the decoded shapes would sit elsewhere
+        seq = meshae.MeshSequence(bar.name, bar.faces, bar.rest + 1e-9, bar.frames)
+    elif change == "seed":
+        kw = {"seed": 1}
+    elif change == "steps":
+        kw = {"steps": 6}
+    elif change == "distances":   # the same values fit would compute, but the caller's: keyed apart
+        kw = {"distances": geodesic.distances(bar.rest, bar.faces)}
+    else:
+        monkeypatch.setattr(mm, "_code_version", lambda: "another meshae")
+    trained = []
+    real_step = mm.make_step
+    monkeypatch.setattr(mm, "make_step", lambda *a, **k: trained.append(1) or real_step(*a, **k))
+    with warnings.catch_warnings():   # another key, not a cached model found wanting
+        warnings.simplefilter("error")
+        mm.fit(seq, **{"n_components": 3, "steps": 5, **kw}, progress=False, cache_dir=tmp_path, features=feats)
+    assert trained and len(list(tmp_path.glob("fit-*.npz"))) == 2
+
+
+def test_the_code_version_covers_meshaes_source_and_dependencies():
+    version = mm._code_version()
+    assert version == mm._code_version() and len(version) == 64
+    mm._code_version.cache_clear()
+    real = Path(mm.__file__).read_bytes
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(Path, "read_bytes", lambda self: real() if self.name != "acap.py" else b"edited")
+            assert mm._code_version() != version
+        mm._code_version.cache_clear()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=true")
+            assert mm._code_version() != version
+    finally:
+        mm._code_version.cache_clear()
+    assert mm._code_version() == version
+
+
+def test_a_damaged_cached_model_is_fitted_again_and_replaced(bar, tmp_path):
+    first = mm.fit(bar, n_components=3, steps=5, progress=False, cache_dir=tmp_path)
+    [stored] = tmp_path.glob("fit-*.npz")
+    stored.write_bytes(stored.read_bytes()[:1000])
+    with pytest.warns(RuntimeWarning, match="cached model is unreadable.*truncated"):
+        again = mm.fit(bar, n_components=3, steps=5, progress=False, cache_dir=tmp_path)
+    assert _same_model(again, first, clocks=False)    # trained again, the same seed: bitwise the same model
+    assert _same_model(mm.Model.load(stored), again)
+
+
+def test_the_cache_keeps_the_models_used_last(bar, tmp_path, monkeypatch):
+    monkeypatch.setattr(mm, "CACHE_SIZE", 2)
+    paths = []
+    for seed in range(3):
+        mm.fit(bar, n_components=2, steps=1, seed=seed, progress=False, cache_dir=tmp_path)
+        [new] = set(tmp_path.glob("fit-*.npz")) - set(paths)
+        paths.append(new)
+        os.utime(new, (1000.0 + seed, 1000.0 + seed))   # a clear order, whatever the clock's resolution
+        if seed == 1:   # using the first again makes it the most recent
+            mm.fit(bar, n_components=2, steps=1, seed=0, progress=False, cache_dir=tmp_path)
+            assert paths[0].stat().st_mtime > 2000
+    assert sorted(tmp_path.glob("fit-*.npz")) == sorted([paths[0], paths[2]])
+
+
+def test_an_unwritable_cache_warns_and_still_returns_the_model(bar, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.warns(RuntimeWarning, match="could not cache the model"):
+        model = mm.fit(bar, n_components=2, steps=1, progress=False, cache_dir=blocker / "models")
+    assert model.n_components == 2
+
+
+def test_a_cached_collapsed_model_still_warns(bar, tmp_path):
+    kw = {"n_components": 4, "steps": 300, "layers": 2, "lambda1": 0.0, "lambda2": 0.0, "learning_rate": 1e-2,
+          "progress": False, "cache_dir": tmp_path}
+    with pytest.warns(RuntimeWarning, match="decodes every training shape to the same features"):
+        mm.fit(bar, **kw)
+    with pytest.warns(RuntimeWarning, match="decodes every training shape to the same features"):
+        mm.fit(bar, **kw)
+
+
+def test_the_notebooks_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv("MESHAE_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert meshae.config.cache_dir() == tmp_path / "meshae" / "models"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert meshae.config.cache_dir() == Path.home() / ".cache" / "meshae" / "models"
+    monkeypatch.setenv("MESHAE_CACHE_DIR", str(tmp_path / "mine"))
+    assert meshae.config.cache_dir() == tmp_path / "mine"
+    for off in ("off", "0", "None"):
+        monkeypatch.setenv("MESHAE_CACHE_DIR", off)
+        assert meshae.config.cache_dir() is None
 
 
 def test_decode_goes_through_the_scaler_and_acap(trained, bar):

@@ -5,12 +5,14 @@ frames so that every notebook executes in seconds; without it a
 reader gets sizes near the paper's datasets (2-5k vertices, 50-150 frames,
 2000 training steps). This module is the only place that reads the switch:
 notebooks and generators ask :func:`dataset_size` and :func:`train_steps`
-instead of hard-coding a CI shortcut.
+instead of hard-coding a CI shortcut. It also says where the notebooks keep
+the models that more than one of them trains alike (:func:`cache_dir`).
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 #: Per-dataset ``n_verts`` (an approximate target: generators round to their own
 #: grids) and ``n_frames``, as readers get them.
@@ -73,6 +75,24 @@ def _size(table: dict, name: str) -> dict:
 def train_steps() -> int:
     """Number of full-batch Adam steps for the autoencoder in the current mode."""
     return FAST_TRAIN_STEPS if fast_mode() else FULL_TRAIN_STEPS
+
+
+#: Values of ``MESHAE_CACHE_DIR`` that turn the notebooks' model cache off.
+CACHE_OFF = {"0", "off", "no", "false", "none"}
+
+
+def cache_dir() -> Path | None:
+    """The folder for ``meshae.fit(..., cache_dir=...)`` in notebooks that train the same model as another one
+    (07 and 08): ``MESHAE_CACHE_DIR`` if set (None, no cache, for one of :data:`CACHE_OFF`), else
+    ``$XDG_CACHE_HOME/meshae/models``, else ``~/.cache/meshae/models``. Safe to delete at any time.
+    """
+    value = os.environ.get("MESHAE_CACHE_DIR", "").strip()
+    if value.lower() in CACHE_OFF:
+        return None
+    if value:
+        return Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME", "").strip()
+    return (Path(base) if base else Path.home() / ".cache") / "meshae" / "models"
 
 
 def describe() -> str:

@@ -63,9 +63,14 @@ Taught in notebook 06 (``06_training.ipynb``).
 
 from __future__ import annotations
 
+import functools
 import glob
 import hashlib
+import importlib.metadata
 import json
+import os
+import platform
+import sys
 import time
 import warnings
 import zipfile
@@ -683,7 +688,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         theta: float = 5.0, d_min: float = 0.2, d_max: float = 0.4, weights: str = acap.DEFAULT_WEIGHTS,
         init_std: float = 0.02, init: str = "normal", optimizer: str = "adam", features=None, distances=None,
         checkpoint_every: int = 200, checkpoint_dir=None, keep_checkpoints: int | None = None, resume=None,
-        progress: bool = True) -> Model:
+        cache_dir=None, progress: bool = True) -> Model:
     """Train the autoencoder of Sec. 4 on a set of shapes and return the :class:`Model`.
 
     Parameters
@@ -713,7 +718,12 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         write, such as the one it resumed from, are never removed.
     resume : a checkpoint file (or a folder: its latest) to continue from; the result is bitwise the run that
         was never interrupted. Resuming with a larger ``steps`` trains a finished run further.
-    progress : show a tqdm bar with the loss terms.
+    cache_dir : a folder of fitted models (None: no cache). A model that an earlier call fitted there from the
+        same rest mesh, faces, training features, distances and settings, with the same meshae source and
+        dependency versions (:func:`fit_cache_key`), is loaded instead of trained (bitwise the same model, since
+        training is deterministic; it writes no checkpoints); otherwise the trained model is saved there. The
+        folder keeps the :data:`CACHE_SIZE` models used last.
+    progress : show a tqdm bar with the loss terms (and a line when the model comes from ``cache_dir``).
 
     Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
     unknown optimizer or L-BFGS with mini-batches, an unknown init or init="pca" with several layers, a
@@ -734,9 +744,22 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     if keep_checkpoints is not None:
         keep_checkpoints = _check_int(keep_checkpoints, "keep_checkpoints")
 
+    settings = {"n_components": n_components, "layers": layers, "weights": weights, "lambda1": float(lambda1),
+                "lambda2": float(lambda2), "theta": float(theta), "d_min": float(d_min), "d_max": float(d_max),
+                "learning_rate": float(learning_rate), "batch_size": batch_size, "seed": int(seed),
+                "init_std": float(init_std), "init": init, "optimizer": optimizer, "steps": steps}
     timings = {}
     tick = time.perf_counter()
     feats = _training_features(seq, features, weights)
+    cache_path = None
+    if cache_dir is not None:
+        cache_path = Path(cache_dir) / f"fit-{fit_cache_key(seq, feats, distances, settings)[:32]}.npz"
+        cached = _cached_fit(cache_path, seq, progress)
+        if cached is not None:
+            if steps > 0:   # the trained model's own warning, as the run that trained it gave it
+                X = jnp.asarray(cached.scaler.transform(feats), jnp.float32)
+                _warn_if_collapsed(cached.params, conv.neighbour_mean_operator(seq.faces, seq.n_verts), X, steps)
+            return cached
     scaler = acap.FeatureScaler().fit(feats)
     X = np.asarray(scaler.transform(feats), np.float32)
     timings["features"], tick = time.perf_counter() - tick, time.perf_counter()
@@ -744,10 +767,6 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     op = conv.neighbour_mean_operator(seq.faces, seq.n_verts)
     timings["geodesics"], tick = time.perf_counter() - tick, time.perf_counter()
 
-    settings = {"n_components": n_components, "layers": layers, "weights": weights, "lambda1": float(lambda1),
-                "lambda2": float(lambda2), "theta": float(theta), "d_min": float(d_min), "d_max": float(d_max),
-                "learning_rate": float(learning_rate), "batch_size": batch_size, "seed": int(seed),
-                "init_std": float(init_std), "init": init, "optimizer": optimizer, "steps": steps}
     hyper = {"lambda1": float(lambda1), "lambda2": float(lambda2), "theta": float(theta)}
     if optimizer == "adam":
         opt = optax.adam(learning_rate)
@@ -819,7 +838,78 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     if steps > start:
         _warn_if_collapsed(model.params, op, X_all, steps)
     model.train_seconds = time.perf_counter() - started
+    if cache_path is not None:
+        _store_fit(cache_path, model)
     return model
+
+
+# --- the cache of fitted models -------------------------------------------------------------------------------
+
+#: How many models a ``cache_dir`` keeps (the ones loaded or stored last); older ones are removed.
+CACHE_SIZE = 32
+
+_CACHE_GLOB = "fit-*.npz"
+
+#: What besides meshae's own source decides the numbers a fit gives.
+_CACHE_DEPENDENCIES = ("jax", "jaxlib", "optax", "numpy", "scipy", "libigl")
+
+
+@functools.cache
+def _code_version() -> str:
+    """A hash of meshae's source files, the versions of the packages its numbers depend on, the Python version, the
+    processor type and ``XLA_FLAGS``: what may change a fit's result besides its inputs."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    versions = {}
+    for name in _CACHE_DEPENDENCIES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    h.update(json.dumps([versions, sys.version_info[:2], platform.machine(), os.environ.get("XLA_FLAGS", "")])
+             .encode())
+    return h.hexdigest()
+
+
+def fit_cache_key(seq: MeshSequence, feats: np.ndarray, distances, settings: dict) -> str:
+    """The hex SHA-256 under which :func:`fit` caches a model: rest mesh, faces, the unscaled training features
+    (N, V, 9), the caller's distances (or the fact that fit computes them), the settings dict and
+    :func:`_code_version`. Any change to one of them gives another key, so a stale model is never loaded."""
+    h = hashlib.sha256()
+    for a in (seq.rest, seq.faces, feats) + (() if distances is None else (distances,)):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode() + a.tobytes())
+    h.update(json.dumps([distances is None, settings, _code_version()], sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _cached_fit(path: Path, seq: MeshSequence, progress: bool) -> Model | None:
+    """The model cached at ``path``, or None when there is none; a damaged one is warned about and refitted."""
+    if not path.is_file():
+        return None
+    try:
+        model = Model.load(path, reference=seq)
+    except MeshError as err:
+        warnings.warn(f"meshae.fit: the cached model is unreadable and is fitted again: {err}", RuntimeWarning,
+                      stacklevel=3)
+        return None
+    os.utime(path)   # recently used: the pruning keeps it
+    if progress:
+        print(f"meshae.fit: loaded the model fitted earlier from {path} (trained in {model.train_seconds:.1f} s)")
+    return model
+
+
+def _store_fit(path: Path, model: Model) -> None:
+    """Write ``model`` to the cache (atomically) and keep the folder's :data:`CACHE_SIZE` models used last."""
+    try:
+        _write_npz(path, model.to_arrays())
+    except OSError as err:   # the trained model is still returned; only the next call will train again
+        warnings.warn(f"meshae.fit: could not cache the model in {path.parent}: {err}", RuntimeWarning, stacklevel=3)
+        return
+    models = sorted(path.parent.glob(_CACHE_GLOB), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in models[CACHE_SIZE:]:
+        old.unlink(missing_ok=True)
 
 
 def _check_training_settings(n_frames: int, batch_size, learning_rate, optimizer: str, init_std, init: str,
