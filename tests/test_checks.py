@@ -82,6 +82,12 @@ def _features_no_refinement(T, faces):
     return np.concatenate([acap.consistent_rotation_vectors(R, faces, refine=False), S[..., rows, cols]], axis=-1)
 
 
+def _features_unordered(T, faces):
+    R, S = acap.polar(T)
+    rows, cols = np.array(acap.S_INDEX).T      # the root principal in every frame: poses, not an animation
+    return np.concatenate([acap.consistent_rotation_vectors(R, faces, sequence=False), S[..., rows, cols]], axis=-1)
+
+
 def _rhs_own_T_only(geom, T):
     return np.einsum("nvab,vb->nva", T, geom.a)              # sum_j c_ij T_i e_ij: T_i instead of the average
 
@@ -189,7 +195,7 @@ WRONG = {
                               _dg_frames_only_stacked],
     "polar": [_polar_no_det_fix, _polar_flat_only],
     "propagate": [_propagate_never_sequence, _propagate_root_zero, _propagate_one_component],
-    "features": [_features_principal, _features_diagonal_first, _features_no_refinement],
+    "features": [_features_principal, _features_diagonal_first, _features_no_refinement, _features_unordered],
     "reconstruction_rhs": [_rhs_own_T_only, _rhs_uniform],
     "convolution": [_conv_max_degree, _conv_with_self],
     "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range],

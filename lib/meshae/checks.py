@@ -413,6 +413,19 @@ def _features_rough(candidate):
                  "meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
 
 
+def _features_rigid(candidate):
+    verts, faces = _tube()
+    # The whole tube turned rigidly, so the root vertex rotates too, to 300 degrees: only the root following itself
+    # in time (propagate's sequence=True, what features_from_gradients must use) keeps its angle growing; a root
+    # left principal in every frame jumps back to -60 degrees, and with it every vertex.
+    axis = np.array([0.3, 0.4, 0.866]) / np.linalg.norm([0.3, 0.4, 0.866])
+    R = acap.rotation_exp(np.deg2rad([0, 100, 200, 300])[:, None] * axis)
+    T = acap.deformation_gradients(verts, np.einsum("nij,vj->nvi", R, verts), faces)
+    assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
+                 "features of the tube turned rigidly to 300 degrees (the root rotates too: it must follow itself "
+                 "from frame to frame) against meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
+
+
 def _rhs_inputs():
     verts, faces = _icosphere(1)
     geom = acap.rest_geometry(verts, faces)
@@ -694,7 +707,8 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              (Check("the rest shape", _features_rest),
               Check("channel order of S", _features_channels),
               Check("matches the library past 180 degrees", _features_matches),
-              Check("refined, on a rough field", _features_rough))),
+              Check("refined, on a rough field", _features_rough),
+              Check("the root past 180 degrees in time", _features_rigid))),
     Exercise("reconstruction_rhs", "03", "reconstruction_rhs", "reconstruction_rhs(geom, T)",
              "b_i = sum_j c_ij (T_i + T_j)/2 (p_i - p_j), (N, V, 3)",
              acap.reconstruction_rhs,
