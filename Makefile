@@ -32,9 +32,14 @@ lint: install
 
 # One pytest run for unit tests and notebooks, so CI reads one closing line. Two workers (pytest-xdist), one
 # test file or notebook each at a time: measured on 2 cores, 6 min 12 s against 8 min 47 s in one process
-# (much of a notebook's time is single-threaded Python between JAX's multithreaded products).
+# (much of a notebook's time is single-threaded Python between JAX's multithreaded products). The files go out
+# longest first (SLOW_FIRST, then the rest in collection order; pytest skips a path given twice), so that the
+# run does not end with one worker alone on a two-minute notebook: xdist's default order, most tests per file
+# first, put every notebook last (measured 2026-12-18: 8 min 20 s of pytest against 9 min 18 s).
+SLOW_FIRST := notebooks/06_training.ipynb notebooks/09_evaluation.ipynb notebooks/10_control_points.ipynb \
+	tests/test_assignments.py tests/test_model.py tests/test_cli.py tests/test_control.py
 test: lint
-	MESHAE_FAST=1 $(PY) -m pytest tests notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider -n 2 --dist loadfile
+	MESHAE_FAST=1 $(PY) -m pytest $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder
 
 unit: install
 	MESHAE_FAST=1 $(PY) -m pytest tests
