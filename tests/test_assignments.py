@@ -197,35 +197,42 @@ def test_an_exercise_the_grader_has_no_checks_for_counts_against_the_score(tmp_p
     assert by["bogus"]["status"] == "error" and "no checks for exercise 'bogus'" in by["bogus"]["message"]
 
 
+# The time-limit tests: an endless loop in notebook 01's first exercise, the second (polar) solved. Its checks take
+# milliseconds, so the short limits that keep these tests quick stop the loop but never the correct answer, however
+# loaded the machine (omega's checks, in an earlier version of these tests, take 2.4 s on a quiet one).
+LOOPED_NOTEBOOK, LOOPED, SOLVED = "01_deformation_gradient.ipynb", "deformation_gradients", "polar"
+
+
+def _with_loop(generated, tmp_path, edit) -> Path:
+    """The student notebook 01 with ``SOLVED`` solved and ``edit(source)`` applied to the ``LOOPED`` cell."""
+    out, _ = generated
+    nb = _solve(asg.read_notebook(out / LOOPED_NOTEBOOK), asg.read_notebook(ROOT / "notebooks" / LOOPED_NOTEBOOK),
+                SOLVED)
+    for c in nb["cells"]:
+        if asg.exercise_of(c) == LOOPED:
+            asg.set_cell_source(c, edit(asg.cell_source(c)))
+    asg.write_notebook(nb, tmp_path / LOOPED_NOTEBOOK)
+    return tmp_path / LOOPED_NOTEBOOK
+
+
 def test_code_that_ignores_the_interrupt_gets_a_fresh_kernel_and_the_rest_is_still_graded(generated, tmp_path):
     """An answer that ignores the interrupt is stopped by restarting the kernel; the notebook's definitions are
     then run again, so that the next exercise is graded as if nothing had happened."""
-    out, _ = generated
-    name = "05_sparsity_weights.ipynb"
-    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "omega")
     stubborn = "import signal\n    signal.signal(signal.SIGINT, signal.SIG_IGN)\n    while True:\n        pass"
-    for c in nb["cells"]:
-        if asg.exercise_of(c) == "support_weights":
-            asg.set_cell_source(c, asg.cell_source(c).replace("raise NotImplementedError", stubborn))
-    asg.write_notebook(nb, tmp_path / name)
-    r = grade.grade_notebook(tmp_path / name, timeout=3)
+    path = _with_loop(generated, tmp_path, lambda src: src.replace("raise NotImplementedError", stubborn))
+    r = grade.grade_notebook(path, timeout=3)
     by = {e["exercise"]: e for e in r["exercises"]}
-    assert by["support_weights"]["status"] == "timeout", by["support_weights"]
-    assert by["omega"]["passed"] and r["score"] == 1, by["omega"]
+    assert by[LOOPED]["status"] == "timeout", by[LOOPED]
+    assert by[SOLVED]["passed"] and r["score"] == 1, by[SOLVED]
 
 
 def test_an_endless_loop_is_stopped_and_the_next_exercise_still_graded(generated, tmp_path):
-    out, _ = generated
-    name = "05_sparsity_weights.ipynb"
-    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "omega")
-    for c in nb["cells"]:
-        if asg.exercise_of(c) == "support_weights":
-            asg.set_cell_source(c, asg.cell_source(c).replace("raise NotImplementedError", "while True:\n        pass"))
-    asg.write_notebook(nb, tmp_path / name)
-    r = grade.grade_notebook(tmp_path / name, timeout=3)
+    path = _with_loop(generated, tmp_path,
+                      lambda src: src.replace("raise NotImplementedError", "while True:\n        pass"))
+    r = grade.grade_notebook(path, timeout=3)
     by = {e["exercise"]: e for e in r["exercises"]}
-    assert by["support_weights"]["status"] == "timeout" and "time limit of 3 s" in by["support_weights"]["message"]
-    assert by["omega"]["passed"] and r["score"] == 1
+    assert by[LOOPED]["status"] == "timeout" and "time limit of 3 s" in by[LOOPED]["message"]
+    assert by[SOLVED]["passed"] and r["score"] == 1
 
 
 def test_a_wrong_answer_reports_the_check_expected_and_obtained(generated, tmp_path):
@@ -349,20 +356,14 @@ def test_an_exercise_that_lost_its_tag_or_its_cell_still_counts(generated, tmp_p
 def test_a_loop_at_the_top_of_an_exercise_cell_fails_that_exercise_only(generated, tmp_path, monkeypatch):
     """A cell that never finishes defining is stopped after the definitions' time limit (twice --timeout, at
     least SETUP_TIMEOUT_MIN), named, and charged to its own exercise; the other exercise is still graded."""
-    monkeypatch.setattr(grade, "SETUP_TIMEOUT_MIN", 2.0)
-    out, _ = generated
-    name = "05_sparsity_weights.ipynb"
-    nb = _solve(asg.read_notebook(out / name), asg.read_notebook(ROOT / "notebooks" / name), "omega")
-    for c in nb["cells"]:
-        if asg.exercise_of(c) == "support_weights":
-            asg.set_cell_source(c, "while True:\n    pass\n" + asg.cell_source(c))
-    asg.write_notebook(nb, tmp_path / name)
-    r = grade.grade_notebook(tmp_path / name, timeout=1)
+    monkeypatch.setattr(grade, "SETUP_TIMEOUT_MIN", 10.0)   # the limit of every definitions cell: the imports too
+    path = _with_loop(generated, tmp_path, lambda src: "while True:\n    pass\n" + src)
+    r = grade.grade_notebook(path, timeout=1)
     by = {e["exercise"]: e for e in r["exercises"]}
-    assert by["omega"]["passed"] and r["score"] == 1, by["omega"]
-    assert by["support_weights"]["status"] == "missing", by["support_weights"]
-    assert "the exercise:support_weights cell (cell" in by["support_weights"]["message"]
-    assert "did not finish within 2 s" in by["support_weights"]["message"]
+    assert by[SOLVED]["passed"] and r["score"] == 1, by[SOLVED]
+    assert by[LOOPED]["status"] == "missing", by[LOOPED]
+    assert f"the exercise:{LOOPED} cell (cell" in by[LOOPED]["message"]
+    assert "did not finish within 10 s" in by[LOOPED]["message"]
 
 
 def test_assignments_never_write_over_the_solution_notebooks(tmp_path, monkeypatch):
