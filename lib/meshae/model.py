@@ -26,7 +26,8 @@ Training (:func:`fit`): full-batch Adam (lr 1e-3), weights N(0, 0.02^2), biases 
 one ``jax.jit``-compiled step; float32 on the device, features float64 outside. Checkpoints (optimizer state
 and step included) every ``checkpoint_every`` steps, and at an interrupt (:class:`TrainingInterrupted`, which
 names the file); resuming reproduces the uninterrupted run bitwise. A non-finite loss stops training with
-:class:`DivergenceError` naming the step.
+:class:`DivergenceError` naming the step. With ``cache_dir``, a model already fitted from the same inputs,
+settings and code (:func:`fit_cache_key`) is loaded instead of trained again.
 
 The result is a :class:`Model`: ``encode(frames) -> (N, K)``, ``decode(Z) -> (N, V, 3)`` positions (through the
 feature scaler and one cached :func:`meshae.acap.reconstruction_solver`), ``save``/``load`` as one ``.npz``.
