@@ -76,16 +76,12 @@ def _features_diagonal_first(T, faces):
     return np.concatenate([acap.consistent_rotation_vectors(R, faces), S[..., rows, cols]], axis=-1)
 
 
-def _features_no_refinement(T, faces):
+def _features_consistent(T, faces, **consistency):
+    """The feature with ``consistency`` passed to consistent_rotation_vectors: refine=False skips the refinement,
+    sequence=False leaves the root principal in every frame (poses, not an animation)."""
     R, S = acap.polar(T)
     rows, cols = np.array(acap.S_INDEX).T
-    return np.concatenate([acap.consistent_rotation_vectors(R, faces, refine=False), S[..., rows, cols]], axis=-1)
-
-
-def _features_unordered(T, faces):
-    R, S = acap.polar(T)
-    rows, cols = np.array(acap.S_INDEX).T      # the root principal in every frame: poses, not an animation
-    return np.concatenate([acap.consistent_rotation_vectors(R, faces, sequence=False), S[..., rows, cols]], axis=-1)
+    return np.concatenate([acap.consistent_rotation_vectors(R, faces, **consistency), S[..., rows, cols]], axis=-1)
 
 
 def _rhs_own_T_only(geom, T):
@@ -195,7 +191,9 @@ WRONG = {
                               _dg_frames_only_stacked],
     "polar": [_polar_no_det_fix, _polar_flat_only],
     "propagate": [_propagate_never_sequence, _propagate_root_zero, _propagate_one_component],
-    "features": [_features_principal, _features_diagonal_first, _features_no_refinement, _features_unordered],
+    "features": [_features_principal, _features_diagonal_first,
+                 lambda T, faces: _features_consistent(T, faces, refine=False),
+                 lambda T, faces: _features_consistent(T, faces, sequence=False)],
     "reconstruction_rhs": [_rhs_own_T_only, _rhs_uniform],
     "convolution": [_conv_max_degree, _conv_with_self],
     "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range],
