@@ -215,10 +215,16 @@ def _with_loop(generated, tmp_path, edit) -> Path:
     return tmp_path / LOOPED_NOTEBOOK
 
 
-def test_code_that_ignores_the_interrupt_gets_a_fresh_kernel_and_the_rest_is_still_graded(generated, tmp_path):
+# code that ignores SIGINT: only a restart of its kernel stops it (after grade.INTERRUPT_GRACE, shortened here)
+STUBBORN = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\nwhile True:\n    pass\n"
+
+
+def test_code_that_ignores_the_interrupt_gets_a_fresh_kernel_and_the_rest_is_still_graded(generated, tmp_path,
+                                                                                           monkeypatch):
     """An answer that ignores the interrupt is stopped by restarting the kernel; the notebook's definitions are
     then run again, so that the next exercise is graded as if nothing had happened."""
-    stubborn = "import signal\n    signal.signal(signal.SIGINT, signal.SIG_IGN)\n    while True:\n        pass"
+    monkeypatch.setattr(grade, "INTERRUPT_GRACE", 2.0)
+    stubborn = STUBBORN.replace("\n", "\n    ").rstrip()
     path = _with_loop(generated, tmp_path, lambda src: src.replace("raise NotImplementedError", stubborn))
     r = grade.grade_notebook(path, timeout=3)
     by = {e["exercise"]: e for e in r["exercises"]}
@@ -353,11 +359,14 @@ def test_an_exercise_that_lost_its_tag_or_its_cell_still_counts(generated, tmp_p
     assert grade.grade_notebook(tmp_path / "broken" / name)["max_score"] == 2   # what it was worth
 
 
-def test_a_loop_at_the_top_of_an_exercise_cell_fails_that_exercise_only(generated, tmp_path, monkeypatch):
+@pytest.mark.parametrize("loop", ["while True:\n    pass\n", STUBBORN], ids=["interrupted", "ignores-sigint"])
+def test_a_loop_at_the_top_of_an_exercise_cell_fails_that_exercise_only(generated, tmp_path, monkeypatch, loop):
     """A cell that never finishes defining is stopped after the definitions' time limit (twice --timeout, at
-    least SETUP_TIMEOUT_MIN), named, and charged to its own exercise; the other exercise is still graded."""
+    least SETUP_TIMEOUT_MIN), named, and charged to its own exercise; the other exercise is still graded. A loop
+    that ignores the interrupt costs a kernel restart, after which the definitions run again without that cell."""
     monkeypatch.setattr(grade, "SETUP_TIMEOUT_MIN", 10.0)   # the limit of every definitions cell: the imports too
-    path = _with_loop(generated, tmp_path, lambda src: "while True:\n    pass\n" + src)
+    monkeypatch.setattr(grade, "INTERRUPT_GRACE", 2.0)
+    path = _with_loop(generated, tmp_path, lambda src: loop + src)
     r = grade.grade_notebook(path, timeout=1)
     by = {e["exercise"]: e for e in r["exercises"]}
     assert by[SOLVED]["passed"] and r["score"] == 1, by[SOLVED]

@@ -61,6 +61,8 @@ from . import assignments as asg
 DEFAULT_TIMEOUT = 60.0
 #: The notebook's definitions get twice the exercises' time limit (the imports take most of it), at least this.
 SETUP_TIMEOUT_MIN = 30.0
+#: Seconds that interrupted code has to stop before its kernel is restarted (code that ignores SIGINT never stops).
+INTERRUPT_GRACE = 10.0
 #: ``ast.parse`` is not thread-safe in CPython 3.11 (gh-106905): notebooks graded in parallel parse one at a time,
 #: and every parse of this module (``ast.parse``, ``ast.literal_eval``) holds this lock. One outside it failed a
 #: CI run with "AST constructor recursion depth mismatch" (2026-12-15).
@@ -154,10 +156,11 @@ class _Kernel:
         return reply["content"]
 
     def _stop(self) -> None:
-        """Interrupt the running code; restart the kernel if it does not come back within 10 s."""
+        """Interrupt the running code; restart the kernel if it does not come back within :data:`INTERRUPT_GRACE`."""
         self.km.interrupt_kernel()
         try:
-            self.kc.execute_interactive("pass", timeout=10, store_history=False, output_hook=lambda msg: None)
+            self.kc.execute_interactive("pass", timeout=INTERRUPT_GRACE, store_history=False,
+                                        output_hook=lambda msg: None)
             self.restarted = False
         except TimeoutError:
             self.km.restart_kernel(now=True)
