@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import platform
 import warnings
 from pathlib import Path
 
@@ -579,6 +580,14 @@ def test_the_code_version_covers_meshaes_source_and_dependencies():
         with pytest.MonkeyPatch.context() as mp:
             mp.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=true")
             assert mm._code_version() != version
+        processor = mm._processor()
+        assert processor[0] == platform.machine() and processor[2] >= 1 and processor[1]
+        for i, other in ((1, "another processor model"), (2, processor[2] + 1)):   # another CPU, more cores
+            mm._code_version.cache_clear()
+            changed = processor[:i] + [other] + processor[i + 1:]
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(mm, "_processor", lambda changed=changed: changed)
+                assert mm._code_version() != version
     finally:
         mm._code_version.cache_clear()
     assert mm._code_version() == version

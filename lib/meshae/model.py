@@ -720,10 +720,10 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     resume : a checkpoint file (or a folder: its latest) to continue from; the result is bitwise the run that
         was never interrupted. Resuming with a larger ``steps`` trains a finished run further.
     cache_dir : a folder of fitted models (None: no cache). A model that an earlier call fitted there from the
-        same rest mesh, faces, training features, distances and settings, with the same meshae source and
-        dependency versions (:func:`fit_cache_key`), is loaded instead of trained (bitwise the same model, since
-        training is deterministic; it writes no checkpoints); otherwise the trained model is saved there. The
-        folder keeps the :data:`CACHE_SIZE` models used last.
+        same rest mesh, faces, training features, distances and settings, with the same meshae source,
+        dependency versions and processor (:func:`fit_cache_key`), is loaded instead of trained (bitwise the same
+        model, since training is deterministic; it writes no checkpoints); otherwise the trained model is saved
+        there. The folder keeps the :data:`CACHE_SIZE` models used last.
     progress : show a tqdm bar with the loss terms (and a line when the model comes from ``cache_dir``).
 
     Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
@@ -855,10 +855,32 @@ _CACHE_GLOB = "fit-*.npz"
 _CACHE_DEPENDENCIES = ("jax", "jaxlib", "optax", "numpy", "scipy", "libigl")
 
 
+#: The lines of Linux's /proc/cpuinfo that name a processor and its instruction sets (x86: the first two; Arm: the
+#: last two).
+_CPU_FIELDS = ("model name", "flags", "CPU part", "Features")
+
+
+def _processor() -> list:
+    """The processor as XLA compiles for it: its type, its model and instruction-set flags (Linux; elsewhere what
+    ``platform`` says), and the cores this process may use (the thread pools split products by them). Two machines
+    that agree here give bitwise the same fit; a home folder shared by the nodes of a cluster holds one cache."""
+    fields = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
+            key, colon, value = line.partition(":")
+            if colon and key.strip() in _CPU_FIELDS:
+                fields.setdefault(key.strip(), value.strip())   # the first core's
+    except OSError:
+        pass
+    model = json.dumps(fields, sort_keys=True) if fields else platform.processor()
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return [platform.machine(), model, usable]
+
+
 @functools.cache
 def _code_version() -> str:
     """A hash of meshae's source files, the versions of the packages its numbers depend on, the Python version, the
-    processor type and ``XLA_FLAGS``: what may change a fit's result besides its inputs."""
+    processor (:func:`_processor`) and ``XLA_FLAGS``: what may change a fit's result besides its inputs."""
     h = hashlib.sha256()
     for path in sorted(Path(__file__).parent.glob("*.py")):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
@@ -868,8 +890,7 @@ def _code_version() -> str:
             versions[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             versions[name] = None
-    h.update(json.dumps([versions, sys.version_info[:2], platform.machine(), os.environ.get("XLA_FLAGS", "")])
-             .encode())
+    h.update(json.dumps([versions, sys.version_info[:2], _processor(), os.environ.get("XLA_FLAGS", "")]).encode())
     return h.hexdigest()
 
 
