@@ -862,8 +862,9 @@ _CPU_FIELDS = ("model name", "flags", "CPU part", "Features")
 
 def _processor() -> list:
     """The processor as XLA compiles for it: its type, its model and instruction-set flags (Linux; elsewhere what
-    ``platform`` says), and the cores this process may use (the thread pools split products by them). Two machines
-    that agree here give bitwise the same fit; a home folder shared by the nodes of a cluster holds one cache."""
+    ``platform`` says), and the cores this process may use (the thread pools split products by them). Machines that
+    agree here (and on the versions) are taken to give bitwise the same fit: the nodes of a cluster that share one
+    home folder share one cache, and a node of another kind trains its own model."""
     fields = {}
     try:
         for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
