@@ -25,8 +25,43 @@ from .errors import MeshError
 SPACES = ("positions", "acap")
 
 
+class _Basis:
+    """From weights to shapes, the same for every basis of this module: it ``combine``-s weights (N, K) into shapes
+    of its space, positions (N, V, 3) or ACAP features (N, V, 9) (scaled or not: ``_unscaled`` undoes it), and
+    keeps its rest mesh and the solver in ``_cache``."""
+
+    def _unscaled(self, Y) -> np.ndarray:
+        return Y
+
+    def decode_features(self, W) -> np.ndarray:
+        """Unscaled ACAP features (N, V, 9) of the shapes with weights W (N, K) (``space="acap"`` only)."""
+        if self.space != "acap":
+            raise ValueError("decode_features needs a basis on ACAP features (space='acap')")
+        return self._unscaled(self.combine(W))
+
+    def decode(self, W) -> np.ndarray:
+        """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
+        if self.space == "positions":
+            return self.combine(W)
+        return self.solver()(self.decode_features(W))
+
+    def solver(self) -> acap.ReconstructionSolver:
+        """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored on first use and
+        kept until the basis is fitted again."""
+        self._check_fitted()
+        if self.space != "acap":
+            raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
+        if "solver" not in self._cache:
+            self._cache["solver"] = acap.reconstruction_solver(self._cache["rest"], self._cache["faces"], self.weights)
+        return self._cache["solver"]
+
+    def reconstruct(self, frames) -> np.ndarray:
+        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
+        return self.decode(self.project(frames))
+
+
 @dataclass(eq=False)
-class PCA:
+class PCA(_Basis):
     """Principal component analysis of training shapes, K components around the training mean.
 
     ``PCA(space="positions")`` works on vertex positions (each shape a 3V vector); ``space="acap"`` on the
@@ -121,26 +156,8 @@ class PCA:
         W = np.atleast_2d(np.asarray(W, np.float64))
         return self.mean + np.tensordot(W, self.components, axes=1)
 
-    def decode_features(self, W) -> np.ndarray:
-        """Unscaled ACAP features (N, V, 9) of the shapes with weights W (N, K) (``space="acap"`` only)."""
-        if self.space != "acap":
-            raise ValueError("decode_features needs a basis on ACAP features (space='acap')")
-        Y = self.combine(W)
+    def _unscaled(self, Y) -> np.ndarray:
         return self._cache["scaler"].inverse_transform(Y) if self.scaled else Y
-
-    def decode(self, W) -> np.ndarray:
-        """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
-        if self.space == "positions":
-            return self.combine(W)
-        return self.solver()(self.decode_features(W))
-
-    def solver(self) -> acap.ReconstructionSolver:
-        """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored once per fit."""
-        return _solver(self)
-
-    def reconstruct(self, frames) -> np.ndarray:
-        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
-        return self.decode(self.project(frames))
 
 
 @dataclass(eq=False)
@@ -169,7 +186,7 @@ IDENTITY_FEATURE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0])
 
 
 @dataclass(eq=False)
-class SPLOCS:
+class SPLOCS(_Basis):
     """Sparse localized deformation components (Neumann et al. 2013) with the reference defaults.
 
     ``SPLOCS(space="positions")`` factors the displacements of the vertex positions from the rest shape;
@@ -259,33 +276,3 @@ class SPLOCS:
         self._check_fitted()
         return _splocs.splocs_combine(self.result, W)
 
-    def decode_features(self, W) -> np.ndarray:
-        """Unscaled ACAP features (N, V, 9) of the shapes with weights W (N, K) (``space="acap"`` only)."""
-        if self.space != "acap":
-            raise ValueError("decode_features needs a basis on ACAP features (space='acap')")
-        return self.combine(W)
-
-    def decode(self, W) -> np.ndarray:
-        """Positions (N, V, 3) of the shapes with weights W (N, K) (through the ACAP solve for ``space="acap"``)."""
-        if self.space == "positions":
-            return self.combine(W)
-        return self.solver()(self.decode_features(W))
-
-    def solver(self) -> acap.ReconstructionSolver:
-        """The rest mesh's :func:`meshae.acap.reconstruction_solver` (``space="acap"``), factored once per fit."""
-        return _solver(self)
-
-    def reconstruct(self, frames) -> np.ndarray:
-        """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
-        return self.decode(self.project(frames))
-
-
-def _solver(method) -> acap.ReconstructionSolver:
-    """A fitted ACAP basis's reconstruction solver on its rest mesh, factored on first use, kept until refitted."""
-    method._check_fitted()
-    if method.space != "acap":
-        raise ValueError("a basis on positions decodes without the ACAP solve (space='positions')")
-    cache = method._cache
-    if "solver" not in cache:
-        cache["solver"] = acap.reconstruction_solver(cache["rest"], cache["faces"], method.weights)
-    return cache["solver"]
