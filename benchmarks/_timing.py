@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import statistics
 import time
 
 
@@ -13,3 +14,18 @@ def best_of(repeats: int, fn, *args) -> float:
         fn(*args)
         times.append(time.perf_counter() - start)
     return min(times)
+
+
+def median_s(fn, *args, repeats: int, warmup: int = 2) -> float:
+    """The median wall time (seconds) of ``repeats`` calls of a JAX function, each waited for
+    (``block_until_ready``), after ``warmup`` calls (the first compiles)."""
+    import jax
+
+    for _ in range(warmup):
+        jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)

@@ -61,13 +61,13 @@ backward is a scatter too. The custom backward (M^T as another slot product) rem
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 import trimesh
+from _timing import median_s  # benchmarks/, on the path when run as a script
 from jax.experimental import sparse as jsparse
 
 from meshae import conv, mesh
@@ -75,14 +75,7 @@ from meshae import conv, mesh
 
 def median_ms(fn, *args, repeats: int) -> float:
     """Median wall time of ``fn(*args)`` in ms, after two warm-up calls (compilation)."""
-    for _ in range(2):
-        jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
+    return 1e3 * median_s(fn, *args, repeats=repeats, warmup=2)
 
 
 def matmul_gflops(repeats: int) -> float:

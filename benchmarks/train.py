@@ -111,19 +111,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from _timing import median_s as _median_s  # benchmarks/, on the path when run as a script
 
 MU = 9
 
 
 def median_s(fn, *args, repeats: int) -> float:
-    for _ in range(3):
-        jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+    return _median_s(fn, *args, repeats=repeats, warmup=3)
 
 
 def matmul_flops_per_s(repeats: int) -> float:
