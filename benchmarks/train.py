@@ -75,7 +75,7 @@ flop floor), step 3.2x it. Whole fits: V 2200, 2000 steps, 105.3 s, peak 693 MB;
 Re-measured 2026-12-18 11:31 UTC (quiet machine), same step: 37.5 ms, matmul 266.3 GFLOP/s, floor 4.20 ms, step /
 floor 8.9x; the six products alone 9.0 ms (2.15x the floor); memory 33.4 GB/s, memory floor 10.2 ms (2.43x the
 flop floor), step 3.7x it. Whole fits: V 2200, 2000 steps, 87.9 s, peak 663 MB; V 10000, 200 steps, 66.8 s,
-1757 MB. Across four days and machine loads the step / floor ratio stayed within 8.4-9.8x.
+1757 MB. In every measurement since 2026-12-12, at every load, the step / floor ratio lay within 8.4-9.8x.
 
 Tried 2026-12-15 and not adopted (old and new step compiled in one process, timed in interleaved rounds so that
 the machine's drift hits both): the two products whose result is (B, K) written with the K-row operand first,
