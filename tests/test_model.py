@@ -538,7 +538,7 @@ def test_a_cached_fit_is_loaded_not_trained_and_is_bitwise_the_trained_model(bar
     assert list(tmp_path.glob("fit-*.npz")) == [stored]
 
 
-@pytest.mark.parametrize("change", ["frame", "rest", "seed", "steps", "distances", "code"])
+@pytest.mark.parametrize("change", ["frame", "rest", "seed", "steps", "distances", "code", "device"])
 def test_a_cached_fit_is_not_loaded_for_other_data_settings_or_code(bar, tmp_path, monkeypatch, change):
     feats = acap.features(bar.rest, bar.frames, bar.faces)   # given to both fits, so only `change` differs
     mm.fit(bar, n_components=3, steps=5, progress=False, cache_dir=tmp_path, features=feats)
@@ -556,6 +556,8 @@ def test_a_cached_fit_is_not_loaded_for_other_data_settings_or_code(bar, tmp_pat
         kw = {"steps": 6}
     elif change == "distances":   # the same values fit would compute, but the caller's: keyed apart
         kw = {"distances": geodesic.distances(bar.rest, bar.faces)}
+    elif change == "device":
+        monkeypatch.setattr(mm, "_device", lambda: ["gpu", "another device"])
     else:
         monkeypatch.setattr(mm, "_code_version", lambda: "another meshae")
     trained = []

@@ -721,9 +721,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         was never interrupted. Resuming with a larger ``steps`` trains a finished run further.
     cache_dir : a folder of fitted models (None: no cache). A model that an earlier call fitted there from the
         same rest mesh, faces, training features, distances and settings, with the same meshae source,
-        dependency versions and processor (:func:`fit_cache_key`), is loaded instead of trained (bitwise the same
-        model, since training is deterministic; it writes no checkpoints); otherwise the trained model is saved
-        there. The folder keeps the :data:`CACHE_SIZE` models used last.
+        dependency versions, processor and device (:func:`fit_cache_key`), is loaded instead of trained (bitwise
+        the same model, since training is deterministic; it writes no checkpoints); otherwise the trained model
+        is saved there. The folder keeps the :data:`CACHE_SIZE` models used last.
     progress : show a tqdm bar with the loss terms (and a line when the model comes from ``cache_dir``).
 
     Raises ValueError (or MeshError) for n_components < 1, fewer than 2 shapes, non-finite features, an
@@ -897,14 +897,24 @@ def _code_version() -> str:
 
 def fit_cache_key(seq: MeshSequence, feats: np.ndarray, distances, settings: dict) -> str:
     """The hex SHA-256 under which :func:`fit` caches a model: rest mesh, faces, the unscaled training features
-    (N, V, 9), the caller's distances (or the fact that fit computes them), the settings dict and
-    :func:`_code_version`. Any change to one of them gives another key, so a stale model is never loaded."""
+    (N, V, 9), the caller's distances (or the fact that fit computes them), the settings dict, :func:`_code_version`
+    and the device (:func:`_device`). Any change to one of them gives another key, so a stale model is never
+    loaded."""
     h = hashlib.sha256()
     for a in (seq.rest, seq.faces, feats) + (() if distances is None else (distances,)):
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype.str}{a.shape}".encode() + a.tobytes())
-    h.update(json.dumps([distances is None, settings, _code_version()], sort_keys=True).encode())
+    h.update(json.dumps([distances is None, settings, _code_version(), _device()], sort_keys=True).encode())
     return h.hexdigest()
+
+
+def _device() -> list:
+    """The platform and kind of the device that ``fit`` trains on (JAX's default device): a GPU's model is not a
+    CPU's, even with the same versions. Not in :func:`_code_version`'s cache, since the default can be changed."""
+    device = jax.config.jax_default_device or jax.devices()[0]
+    if isinstance(device, str):   # a platform name
+        device = jax.devices(device)[0]
+    return [device.platform, device.device_kind]
 
 
 def _cached_fit(path: Path, seq: MeshSequence, progress: bool) -> Model | None:
