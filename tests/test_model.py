@@ -557,7 +557,7 @@ def test_a_cached_fit_is_not_loaded_for_other_data_settings_or_code(bar, tmp_pat
     elif change == "distances":   # the same values fit would compute, but the caller's: keyed apart
         kw = {"distances": geodesic.distances(bar.rest, bar.faces)}
     elif change == "device":
-        monkeypatch.setattr(mm, "_device", lambda: ["gpu", "another device"])
+        monkeypatch.setattr(mm, "_runtime", lambda: ["gpu", "another device", False, "None"])
     else:
         monkeypatch.setattr(mm, "_code_version", lambda: "another meshae")
     trained = []
@@ -593,6 +593,19 @@ def test_the_code_version_covers_meshaes_source_and_dependencies():
     finally:
         mm._code_version.cache_clear()
     assert mm._code_version() == version
+
+
+def test_the_runtime_in_the_cache_key_follows_jaxs_device_and_modes():
+    platform_name, kind, x64, precision = mm._runtime()
+    assert (platform_name, x64) == (jax.devices()[0].platform, False) and kind
+    with jax.default_matmul_precision("highest"):
+        assert mm._runtime()[3] != precision
+    jax.config.update("jax_enable_x64", True)
+    try:
+        assert mm._runtime()[2] is True
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    assert mm._runtime() == [platform_name, kind, x64, precision]
 
 
 def test_a_damaged_cached_model_is_fitted_again_and_replaced(bar, tmp_path):

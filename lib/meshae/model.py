@@ -898,23 +898,25 @@ def _code_version() -> str:
 def fit_cache_key(seq: MeshSequence, feats: np.ndarray, distances, settings: dict) -> str:
     """The hex SHA-256 under which :func:`fit` caches a model: rest mesh, faces, the unscaled training features
     (N, V, 9), the caller's distances (or the fact that fit computes them), the settings dict, :func:`_code_version`
-    and the device (:func:`_device`). Any change to one of them gives another key, so a stale model is never
-    loaded."""
+    and JAX's device and modes (:func:`_runtime`). Any change to one of them gives another key, so a stale model is
+    never loaded."""
     h = hashlib.sha256()
     for a in (seq.rest, seq.faces, feats) + (() if distances is None else (distances,)):
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype.str}{a.shape}".encode() + a.tobytes())
-    h.update(json.dumps([distances is None, settings, _code_version(), _device()], sort_keys=True).encode())
+    h.update(json.dumps([distances is None, settings, _code_version(), _runtime()], sort_keys=True).encode())
     return h.hexdigest()
 
 
-def _device() -> list:
-    """The platform and kind of the device that ``fit`` trains on (JAX's default device): a GPU's model is not a
-    CPU's, even with the same versions. Not in :func:`_code_version`'s cache, since the default can be changed."""
+def _runtime() -> list:
+    """How JAX runs ``fit`` now: the platform and kind of its default device (a GPU's model is not a CPU's, even
+    with the same versions), x64 mode (the operator's tables follow it) and the default matmul precision. Read at
+    every call, not in :func:`_code_version`'s cache, since a session can change each of them."""
     device = jax.config.jax_default_device or jax.devices()[0]
     if isinstance(device, str):   # a platform name
         device = jax.devices(device)[0]
-    return [device.platform, device.device_kind]
+    return [device.platform, device.device_kind, bool(jax.config.jax_enable_x64),
+            str(jax.config.jax_default_matmul_precision)]
 
 
 def _cached_fit(path: Path, seq: MeshSequence, progress: bool) -> Model | None:
