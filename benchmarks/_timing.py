@@ -19,7 +19,7 @@ def best_of(repeats: int, fn, *args) -> float:
 def median_s(fn, *args, repeats: int, warmup: int = 2) -> float:
     """The median wall time (seconds) of ``repeats`` calls of a JAX function, each waited for
     (``block_until_ready``), after ``warmup`` calls (the first compiles)."""
-    import jax
+    import jax  # here, not at the top: the numpy-only benchmarks (io, geodesic) share this module
 
     for _ in range(warmup):
         jax.block_until_ready(fn(*args))
