@@ -862,7 +862,10 @@ _CPU_FIELDS = ("model name", "flags", "CPU part", "Features")
 
 def _processor() -> list:
     """The processor as XLA compiles for it: its type, its model and instruction-set flags (Linux; elsewhere what
-    ``platform`` says), and the cores this process may use (the thread pools split products by them). Machines that
+    ``platform`` says), and the cores this process may use (the thread pools split products by them). Those are the
+    cores of its CPU affinity, not a cgroup's CPU quota: XLA sizes its pool by TSL's ``NumSchedulableCPUs``, which
+    counts ``sched_getaffinity`` (measured here: two ``tf_XLAEigen`` threads, one under ``taskset -c 0``, and the two
+    trained C's of a 100-step fit on the course's body differ in their bits, not in the printed loss). Machines that
     agree here (and on the versions) are taken to give bitwise the same fit: the nodes of a cluster that share one
     home folder share one cache, and a node of another kind trains its own model."""
     fields = {}
