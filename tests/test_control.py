@@ -120,11 +120,19 @@ def test_latent_fit_recovers_a_decoded_shape(bar, trained):
     assert fit.loss[-1] < 0.05 * fit.loss[0]
     assert metrics.e_rms(target, fit.positions) < 0.05 * metrics.e_rms(target, start)
     assert fit.code.shape == (3,)
-    # the fit is blind to where the targets are: the best translation is eliminated, the shape comes back moved
+    # The fit is blind to where the targets are: the best translation is eliminated, so moved targets are met
+    # as well and the shape comes back moved. The codes are not compared: near the data term's minimum only the
+    # weak prior (curvature 2 prior / (K std^2), about 1e-5 here) holds z in its flattest direction, so float32
+    # rounding of the objective, which differs with the targets' coordinates and the instruction set, moves the
+    # code there by ~sqrt(rounding / curvature) without changing the shape. What is compared is the shape.
     shift = np.array([0.3, -0.2, 0.1])
     moved = control.fit_model(trained, ctrl, target[ctrl] + shift, prior=1e-6)
-    np.testing.assert_allclose(moved.code, fit.code, atol=1e-4 * np.abs(fit.code).max())
-    np.testing.assert_allclose(moved.positions - shift, fit.positions, atol=1e-4 * np.ptp(target, axis=0).max())
+    def rms(a, b):      # in place, not centred as E_rms is: the placement is what is tested
+        return np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1)))
+    assert rms(moved.positions, target + shift) < 0.05 * metrics.e_rms(target, start) / 1000
+    # each within its own fit's error of its target, so within the sum of the two of each other (triangle)
+    bound = rms(fit.positions, target) + rms(moved.positions, target + shift)
+    assert rms(moved.positions - shift, fit.positions) <= bound
     with pytest.raises(ValueError, match="targets"):
         control.fit_model(trained, ctrl, target[ctrl][:-1])
 

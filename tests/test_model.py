@@ -322,19 +322,25 @@ def test_decoded_spread_is_the_mean_deviation_across_shapes(trained, bar):
 
 
 def test_lbfgs_minimises_eq8_further_than_adam_in_as_many_steps(bar):
-    """The opt-in optimiser minimises the same loss: measured here 19.8 (Adam) against 1.53 (L-BFGS) after 150 steps."""
+    """The opt-in optimiser minimises the same loss, never accepts a rise, and ends where its history says."""
     adam = mm.fit(bar, n_components=3, steps=150, progress=False)
     lbfgs = mm.fit(bar, n_components=3, steps=150, progress=False, optimizer="lbfgs")
     assert lbfgs.settings["optimizer"] == "lbfgs" and adam.settings["optimizer"] == "adam"
-    assert lbfgs.history["total"][0] == adam.history["total"][0]  # the same initialisation and objective
-    assert lbfgs.history["total"][-1] < adam.history["total"][-1] / 4, (lbfgs.history["total"][-1],
-                                                                       adam.history["total"][-1])
-    # every logged term is Eq. 8's at the parameters before the update, as with Adam
+    history = lbfgs.history["total"]
+    assert history[0] == adam.history["total"][0]  # the same initialisation and objective
+    assert history[-1] < adam.history["total"][-1] / 4, (history[-1], adam.history["total"][-1])
+    # a line search without decrease is refused, compared in the logged terms' own arithmetic: exactly monotone
+    assert np.all(np.diff(history) <= 0)
+    # every logged term is Eq. 8's at the parameters before the update, as with Adam; the final parameters' loss,
+    # recomputed in the plain order (loss_terms, not the training order), is at most the last logged value up to
+    # the rounding of the two orders: a sum of m = B V 9 non-negative float32 terms, each order within m eps of
+    # the exact sum (recursive summation), and that sum dominates the K-term and 1-ring products inside it
     params = jax.tree_util.tree_map(jnp.asarray, lbfgs.params)
     X = jnp.asarray(lbfgs.scaler.transform(acap.features(bar.rest, bar.frames, bar.faces)), jnp.float32)
     lam = jnp.asarray(np.clip((geodesic.distances(bar.rest, bar.faces) - 0.2) / 0.2, 0, 1), jnp.float32)
     final = mm.loss_terms(params, conv.neighbour_mean_operator(bar.faces, bar.n_verts), lam, X)
-    assert float(final["total"]) <= lbfgs.history["total"][-1] * (1 + 1e-5)
+    rtol = 2 * X.size * np.finfo(np.float32).eps
+    assert float(final["total"]) <= history[-1] * (1 + rtol)
 
 
 def test_lbfgs_refuses_mini_batches_and_unknown_optimizers_are_named(bar):

@@ -327,9 +327,13 @@ def make_step(optimizer, hyper: dict):
 def make_lbfgs_step(optimizer, hyper: dict):
     """One L-BFGS iteration: the same signature and ``terms`` as :func:`make_step`'s step.
 
-    ``optimizer`` is ``optax.lbfgs()`` (zoom line search). The value and gradient at the current parameters
-    come from the line search of the previous iteration (``optax.value_and_grad_from_state``), so an
-    iteration costs the line search's evaluations plus one forward pass for the logged loss terms.
+    ``optimizer`` is ``optax.lbfgs()`` (zoom line search). When the line search finds no decrease, optax still
+    moves to the last step size it tried, where Eq. 8 can be higher (what float rounding decides, so it differs
+    between instruction sets). Such an iterate is refused: the parameters stay, the memory restarts (the next
+    iteration is a gradient step with a fresh line search). The acceptance compares Eq. 8 as the logged terms
+    compute it, at the current parameters and at the candidate, so the logged ``total`` never rises and the
+    parameters returned after the last step have a loss at most the last logged one, by construction. The
+    candidate's terms are the next iteration's logged terms: one forward pass per iteration besides the search.
     """
     frozen = tuple(sorted(hyper.items()))
 
@@ -342,11 +346,17 @@ def make_lbfgs_step(optimizer, hyper: dict):
         return optax.apply_updates(params, updates), opt_state
 
     terms = jax.jit(lambda params, op, lam, X, XX: _total(params, op, lam, X, XX, frozen)[1])
+    restart = jax.jit(optimizer.init)
+    carried = [None, None]      # the last accepted parameters and their terms
 
     def step(params, opt_state, op, lam, X, XX):
-        before = terms(params, op, lam, X, XX)
-        params, opt_state = update(params, opt_state, op, lam, X, XX)
-        return params, opt_state, before
+        before = carried[1] if carried[0] is params else terms(params, op, lam, X, XX)
+        candidate, state = update(params, opt_state, op, lam, X, XX)
+        after = terms(candidate, op, lam, X, XX)
+        if not after["total"] <= before["total"]:          # no decrease (or not finite): keep the iterate
+            candidate, state, after = params, restart(params), before
+        carried[:] = candidate, after
+        return candidate, state, before
 
     step.update, step.terms, step.hyper = update, terms, frozen
     return step
