@@ -11,7 +11,7 @@ KERNEL := meshae
 BUILD  := build
 NOTEBOOKS := $(sort $(wildcard notebooks/[0-9][0-9]_*.ipynb))
 
-.PHONY: install run test lint unit notebooks assignments grade clean
+.PHONY: install run test test-portable lint unit notebooks assignments grade clean
 
 $(PY):
 	@$(PYTHON) -c 'import sys; sys.exit(None if sys.version_info >= (3, 11) else "meshae needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -40,6 +40,16 @@ SLOW_FIRST := notebooks/06_training.ipynb notebooks/09_evaluation.ipynb notebook
 	tests/test_assignments.py tests/test_model.py tests/test_cli.py tests/test_control.py
 test: lint
 	MESHAE_FAST=1 $(PY) -m pytest $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder
+
+# The suite as other processors run it: XLA compiled for AVX2 only and for SSE4.2 only (what a machine without
+# AVX-512, or an older one, gets), then pinned to one core (XLA's thread pools split products by the usable
+# cores). Float32 rounding differs in each; a tolerance that holds on one machine only fails here.
+PYTEST := MESHAE_FAST=1 $(PY) -m pytest $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) \
+	--nbmake-timeout=900 -p no:cacheprovider -q
+test-portable: lint
+	XLA_FLAGS=--xla_cpu_max_isa=AVX2 $(PYTEST) -n 2 --dist loadfile --no-loadscope-reorder
+	XLA_FLAGS=--xla_cpu_max_isa=SSE4_2 $(PYTEST) -n 2 --dist loadfile --no-loadscope-reorder
+	taskset -c 0 $(PYTEST)
 
 unit: install
 	MESHAE_FAST=1 $(PY) -m pytest tests
