@@ -31,13 +31,13 @@ lint: install
 	$(PY) -m ruff check .
 
 # One pytest run for unit tests and notebooks, so CI reads one closing line. Two workers (pytest-xdist), one
-# test file or notebook each at a time: measured on 2 cores, 6 min 12 s against 8 min 47 s in one process
-# (much of a notebook's time is single-threaded Python between JAX's multithreaded products). The files go out
-# longest first (SLOW_FIRST, then the rest in collection order; pytest skips a path given twice), so that the
-# run does not end with one worker alone on a two-minute notebook: xdist's default order, most tests per file
-# first, put every notebook last (measured 2026-12-18: 8 min 20 s of pytest against 9 min 18 s).
+# test file or notebook each at a time: much of a notebook's time is single-threaded Python between JAX's
+# multithreaded products, so two workers on two cores finish sooner than one process. The files go out longest
+# first (SLOW_FIRST, then the rest in collection order; pytest skips a path given twice), so that the run does
+# not end with one worker alone on a long notebook (xdist's default order, most tests per file first, puts every
+# notebook last).
 SLOW_FIRST := notebooks/06_training.ipynb notebooks/09_evaluation.ipynb notebooks/10_control_points.ipynb \
-	tests/test_assignments.py tests/test_model.py tests/test_cli.py tests/test_control.py
+	tests/test_assignments.py tests/test_train.py tests/test_cli.py tests/test_control.py
 test: lint
 	MESHAE_FAST=1 $(PY) -m pytest $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder
 
@@ -71,15 +71,18 @@ run: install
 	done
 	@echo "executed notebooks and HTML copies are in $(abspath $(BUILD))/"
 
-# Student notebooks (solution regions blanked, outputs cleared) from notebooks/ into assignments/.
+# Student notebooks from notebooks/ into assignments/, by nbgrader generate_assignment (solution regions blanked,
+# outputs cleared, graded cells locked).
 assignments: install
 	rm -rf assignments
-	$(PY) -m meshae.assignments --out assignments notebooks
+	$(PY) -m meshae.course.assignments --out assignments notebooks
 
-# Grade a folder of submissions: make grade SUBMISSIONS=path/to/folder (writes grades.json and grades.csv).
+# Grade a folder of submissions, one sub-folder per student, by nbgrader autograde: make grade SUBMISSIONS=folder
+# (writes grades.json and nbgrader's grades.csv; the course with the autograded notebooks stays in build/grading).
 SUBMISSIONS ?= submissions
 grade: install
-	$(PY) -m meshae.grade $(SUBMISSIONS) --json --csv grades.csv --jobs 2 > grades.json; status=$$?; \
+	rm -rf $(BUILD)/grading
+	$(PY) -m meshae.course.grade $(SUBMISSIONS) --course $(BUILD)/grading --csv grades.csv > grades.json; status=$$?; \
 	  echo "grades.json and grades.csv written (exit status $$status)"; [ $$status -ne 2 ]
 
 clean:

@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import data_gen
-from meshae import acap, control
-from meshae import model as mm
+from meshae import acap, control, network
+from meshae.model import Model
 
 
 def best(fn, repeats: int) -> float:
@@ -44,8 +44,8 @@ def main() -> None:
     seq = data_gen.articulated(n_verts=args.verts, n_frames=4, seed=0)
     feats = acap.features(seq.rest, seq.frames, seq.faces)
     K = args.components
-    params = jax.tree_util.tree_map(np.asarray, mm.init_params(jax.random.PRNGKey(0), seq.n_verts, K, std=0.3))
-    model = mm.Model(rest=seq.rest, faces=seq.faces, scaler=acap.FeatureScaler().fit(feats), params=params,
+    params = jax.tree_util.tree_map(np.asarray, network.init_params(jax.random.PRNGKey(0), seq.n_verts, K, std=0.3))
+    model = Model(rest=seq.rest, faces=seq.faces, scaler=acap.FeatureScaler().fit(feats), params=params,
                      settings={"n_components": K, "layers": 1, "weights": acap.DEFAULT_WEIGHTS},
                      train_codes=np.random.default_rng(0).normal(size=(8, K)))
     ctrl = control.farthest_point_samples(seq.rest, seq.faces, args.points)

@@ -54,7 +54,7 @@ import numpy as np
 import data_gen
 import meshae
 from meshae import acap, baselines, geodesic, metrics, sparsity
-from meshae import model as mm
+from meshae.train import split_every
 
 #: (label, scaler limit, init, lambda1 = lambda2, learning rate, steps: None for --steps)
 RUNS = [
@@ -96,7 +96,7 @@ def main() -> None:
     args = parser.parse_args()
 
     seq = data_gen.articulated(n_verts=args.n_verts, n_frames=args.n_frames, seed=0)
-    train, test = mm.split_every(seq.n_frames, 2)
+    train, test = split_every(seq.n_frames, 2)
     K = args.components
     feats = acap.features(seq.rest, seq.frames, seq.faces)
     distances = geodesic.distances(seq.rest, seq.faces)

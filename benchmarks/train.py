@@ -162,19 +162,19 @@ def _cost(compiled, key: str) -> float:
 
 def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int) -> dict:
     import data_gen
-    from meshae import acap, conv, geodesic, sparsity
-    from meshae import model as mm
+    from meshae import acap, conv, geodesic, network, sparsity
+    from meshae.train import make_step
 
     seq = data_gen.articulated(n_verts=n_verts, n_frames=n_frames, seed=0)
     feats = acap.features(seq.rest, seq.frames, seq.faces)
     X = jnp.asarray(acap.FeatureScaler().fit(feats).transform(feats), jnp.float32)
     lam = jnp.asarray(sparsity.support_weights(geodesic.distances(seq.rest, seq.faces)), jnp.float32)
     op = conv.neighbour_mean_operator(seq.faces, seq.n_verts)
-    XX = mm.stacked_input(op, X)
+    XX = network.stacked_input(op, X)
     optimizer = optax.adam(1e-3)
-    params = mm.init_params(jax.random.PRNGKey(0), seq.n_verts, n_components, 1)
+    params = network.init_params(jax.random.PRNGKey(0), seq.n_verts, n_components, 1)
     opt_state = optimizer.init(params)
-    step = mm.make_step(optimizer, {"lambda1": 0.5, "lambda2": 0.5, "theta": 5.0})
+    step = make_step(optimizer, {"lambda1": 0.5, "lambda2": 0.5, "theta": 5.0})
     args = (params, opt_state, op, lam, X, XX)
     grads = step.grad(params, op, lam, X, XX, step.hyper)[1]
     compiled = [fn.lower(*a).compile() for fn, a in
@@ -190,12 +190,12 @@ def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int)
 def fit_run(n_verts: int, n_frames: int, n_components: int, steps: int) -> dict:
     """One whole meshae.fit, timed; run in a subprocess (see main) so ru_maxrss is this fit's peak."""
     import data_gen
-    from meshae import model as mm
+    import meshae
 
     seq = data_gen.articulated(n_verts=n_verts, n_frames=n_frames, seed=0)
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     start = time.perf_counter()
-    model = mm.fit(seq, n_components=n_components, steps=steps, progress=False)
+    model = meshae.fit(seq, n_components=n_components, steps=steps, progress=False)
     seconds = time.perf_counter() - start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"V": seq.n_verts, "N": seq.n_frames, "K": n_components, "steps": steps, "fit_s": seconds,

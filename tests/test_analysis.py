@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import data_gen
+import meshae
 from meshae import analysis
-from meshae import model as mm
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def body():
 
 @pytest.fixture(scope="module")
 def trained(body):
-    model = mm.fit(body, n_components=6, steps=1000, progress=False)   # ~2 s; enough to localize a little
+    model = meshae.fit(body, n_components=6, steps=1000, progress=False)   # ~2 s; enough to localize a little
     return model, model.encode(body.frames)
 
 

@@ -1,7 +1,7 @@
-"""meshae.checks: every exercise check passes on the library's reference and fails on a wrong implementation.
+"""meshae.course.checks: every exercise check passes on the library's reference and fails on a wrong implementation.
 
-The same checks grade students (``python -m meshae.grade``); these tests prove that they accept correct code
-and that each of them can reject wrong code.
+The same checks grade students (each notebook's graded test cell, scored by ``nbgrader autograde``); these tests
+prove that they accept correct code, that each of them can reject wrong code, and that the feedback says why.
 """
 
 from __future__ import annotations
@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from scipy.sparse.csgraph import connected_components
 
-from meshae import acap, checks, conv, mesh, sparsity
-from meshae import model as mm
+from meshae import acap, conv, mesh, sparsity
+from meshae import network as net
+from meshae.course import checks
 
 # --- deliberately wrong implementations, each with the notebook's signature --------------------------------
 
@@ -176,14 +177,14 @@ def _eq9_by_rank(comps, weights):
 
 
 def _loss_mean_error(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
-    terms = dict(mm.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
+    terms = dict(net.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
     terms["reconstruction"] = terms["reconstruction"] / (X.shape[1] * X.shape[2])      # mean, not sum
     terms["total"] = terms["reconstruction"] + lambda1 * terms["omega"] + lambda2 * terms["z_penalty"]
     return terms
 
 
 def _loss_fixed_lambdas(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
-    return mm.loss_terms(params, op, lam, X, theta=theta)
+    return net.loss_terms(params, op, lam, X, theta=theta)
 
 
 WRONG = {
@@ -260,7 +261,7 @@ def _one_check_fails(name, candidate, check_name):
 
 
 def _loss_omega_and_hinge_swapped(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
-    terms = dict(mm.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
+    terms = dict(net.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
     terms["omega"], terms["z_penalty"] = terms["z_penalty"], terms["omega"]     # the total is still right
     return terms
 
@@ -410,38 +411,15 @@ def test_the_float64_eq1_of_the_checks_is_the_library_convolution():
                                rtol=1e-5, atol=1e-5)
 
 
-def test_a_name_defined_outside_the_exercise_cell_gets_a_hint():
-    def support_weights(d, d_min=0.2, d_max=0.4):
-        return np.clip((np.asarray(d) - d_min) / (d_max - d_min), 0, 1) * EPS  # noqa: F821
-
-    report = checks.run_exercise("support_weights", support_weights)
-    messages = [c["message"] for c in report["checks"]]
-    assert all("NameError" in m and "define what the function uses inside its exercise cell" in m for m in messages)
-    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: d + "x")   # a TypeError
-    assert all("inside its exercise cell" not in c["message"] for c in report["checks"])
-
-
 def test_the_loss_check_names_the_wrong_term_not_only_the_total():
     def loss_terms(*args, **kwargs):
-        terms = dict(mm.loss_terms(*args, **kwargs))
+        terms = dict(net.loss_terms(*args, **kwargs))
         terms["reconstruction"] = terms["reconstruction"] / 100      # a mean where a sum is meant
         terms["total"] = terms["reconstruction"] + 0.5 * terms["omega"] + 0.5 * terms["z_penalty"]
         return terms
 
     report = checks.run_exercise("loss", loss_terms)
     assert not report["passed"] and report["checks"][0]["message"].startswith("reconstruction")
-
-
-def test_a_cell_that_stopped_after_defining_the_function_is_said_beside_the_grade():
-    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: np.asarray(
-        sparsity.support_weights(d, d_min, d_max)), "cell 12 did not finish within 30 s")
-    assert report["passed"]
-    assert report["message"] == "its cell did not run to the end: cell 12 did not finish within 30 s"
-
-
-def test_a_failed_exercise_whose_cell_stopped_early_keeps_its_count():
-    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: np.zeros_like(d), "cell 3 hung")
-    assert report["message"].startswith("2 of 2 checks failed; its cell did not run to the end: cell 3 hung")
 
 
 def test_a_write_into_a_sparse_matrix_inside_an_argument_fails():
@@ -475,3 +453,27 @@ def test_a_gradient_right_only_for_a_batch_fails_the_single_frame_check():
 
     report = checks.run_exercise("deformation_gradients", no_batch_axis_for_one_frame)
     assert [c["check"] for c in report["checks"] if not c["passed"]] == ["one (V, 3) frame"], report
+
+
+def test_grade_prints_the_feedback_and_raises_unless_every_check_passes(capsys):
+    """The graded test cell's call: nbgrader scores a cell that raises as 0, so a wrong answer must raise, with
+    the check, expected, obtained and tolerance in the message a student reads."""
+    checks.grade("polar", checks.EXERCISES["polar"].reference)
+    assert "all 3 checks passed" in capsys.readouterr().out
+    with pytest.raises(checks.ExerciseFailed) as info:
+        checks.grade("polar", _polar_no_det_fix)
+    text = str(info.value)
+    assert "FAILED" in text and "det R" in text and "expected:" in text and "obtained:" in text and "tolerance:" in text
+
+    def stub(T):
+        raise NotImplementedError()
+
+    with pytest.raises(checks.ExerciseFailed, match="still raises NotImplementedError"):
+        checks.grade("polar", stub)
+    with pytest.raises(checks.ExerciseFailed, match="no function polar"):
+        checks.grade("polar", None)
+
+
+def test_one_exception_in_every_check_is_said_once():
+    text = checks.format_feedback(checks.run_exercise("polar", lambda T: 1 / 0))
+    assert text.count("ZeroDivisionError") == 1 and "the same error" in text

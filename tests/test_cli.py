@@ -11,14 +11,17 @@ import shlex
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 import data_gen
 import meshae
 from meshae import analysis, cli, io, metrics, synthesis
-from meshae import model as mm
+from meshae import train as tr
+from meshae.model import Model
 
 K = 4
 
@@ -62,7 +65,7 @@ def component_meshes(folder):
 # --- fit ------------------------------------------------------------------------------------------------------
 
 def test_fit_writes_model_codes_report_and_ranked_components(fitted, bar):
-    model = mm.Model.load(fitted / "model.npz", reference=bar)
+    model = Model.load(fitted / "model.npz", reference=bar)
     assert model.n_components == K and len(model.history["total"]) == 40
     report = json.loads((fitted / "report.json").read_text())
     assert report["test"] == [2, 5, 8] and report["train"] == [0, 1, 3, 4, 6, 7, 9]
@@ -115,7 +118,7 @@ def test_fit_compares_the_model_with_the_mean_shape_and_warns_when_it_does_worse
 
 def _interrupt_step(monkeypatch, call: int):
     """Ctrl-C as fit's ``call``-th training step starts."""
-    calls, make = itertools.count(1), mm.make_step
+    calls, make = itertools.count(1), tr.make_step
 
     def make_step(optimizer, hyper):
         inner = make(optimizer, hyper)
@@ -126,34 +129,34 @@ def _interrupt_step(monkeypatch, call: int):
             return inner(*args)
         return step
 
-    monkeypatch.setattr(mm, "make_step", make_step)
+    monkeypatch.setattr(tr, "make_step", make_step)
 
 
-def test_ctrl_c_keeps_the_steps_done_and_the_printed_command_finishes_the_same_model(capsys, data_dir, tmp_path,
-                                                                                   monkeypatch):
-    """Ctrl-C during step 8 of 12: exit 130, the 7 steps done saved in DIR/checkpoints (the latest only), and
-    stderr gives the command that continues; run as printed (no --force: the folder holds only the
+def test_ctrl_c_keeps_the_last_checkpoint_and_the_printed_command_finishes_the_same_model(capsys, data_dir,
+                                                                                          tmp_path, monkeypatch):
+    """Ctrl-C during step 8 of 12: exit 130, step 5's checkpoint kept in DIR/checkpoints (the latest only), and
+    stderr gives the command that continues from it; run as printed (no --force: the folder holds only the
     checkpoints), it writes bitwise the model of the run that was never interrupted. A finished run trains
     further with a larger --steps; --force without --resume clears an earlier run's checkpoints."""
     argv = ["fit", str(data_dir), "-K", str(K), "--steps", "12", "--checkpoint-every", "5", "--test-every", "3",
             "--no-baselines", "--quiet"]
     assert cli.main(argv + ["--out", str(tmp_path / "a")]) == 0
     capsys.readouterr()
-    whole = mm.Model.load(tmp_path / "a" / "model.npz")
+    whole = Model.load(tmp_path / "a" / "model.npz")
     with monkeypatch.context() as m:
         _interrupt_step(m, 8)
         assert cli.main(argv + ["--out", str(tmp_path / "b")]) == cli.INTERRUPTED
     err = capsys.readouterr().err
-    saved = tmp_path / "b" / "checkpoints" / "step_000007.npz"
-    assert f"interrupted after 7 of 12 steps, which are saved in {saved} (files are" in err, err
+    saved = tmp_path / "b" / "checkpoints" / "step_000005.npz"
+    assert f"interrupted; the last checkpoint, after 5 of 12 steps, is {saved} (files are" in err, err
     assert err.splitlines()[-1].startswith("  meshae fit ") and err.splitlines()[-2].endswith("continue with:")
     assert sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*")) == \
         [saved.parent.relative_to(tmp_path / "b"), saved.relative_to(tmp_path / "b")]
     command = err.splitlines()[-1].strip()
     assert shlex.split(command)[0] == "meshae" and shlex.split(command)[-2:] == ["--resume", str(saved)]
     assert cli.main(shlex.split(command)[1:]) == 0
-    resumed = mm.Model.load(tmp_path / "b" / "model.npz")
-    for a, b in zip(mm._flatten_params(whole.params).values(), mm._flatten_params(resumed.params).values()):
+    resumed = Model.load(tmp_path / "b" / "model.npz")
+    for a, b in zip(jax.tree_util.tree_leaves(whole.params), jax.tree_util.tree_leaves(resumed.params)):
         assert np.array_equal(a, b)
     assert np.array_equal(whole.history["total"], resumed.history["total"])
     report = json.loads((tmp_path / "b" / "report.json").read_text())
@@ -165,7 +168,7 @@ def test_ctrl_c_keeps_the_steps_done_and_the_printed_command_finishes_the_same_m
     further[further.index("12")] = "15"
     assert cli.main(further) == 0
     capsys.readouterr()
-    longer = mm.Model.load(tmp_path / "c" / "model.npz")
+    longer = Model.load(tmp_path / "c" / "model.npz")
     assert len(longer.history["total"]) == 15
     assert np.array_equal(longer.history["total"][:12], whole.history["total"])
     # into a folder that holds a finished model, resuming needs --force like any other run
@@ -182,7 +185,7 @@ def test_ctrl_c_without_checkpoints_says_nothing_was_kept(capsys, data_dir, tmp_
         assert cli.main(["fit", str(data_dir), "-K", str(K), "--steps", "6", "--checkpoint-every", "0",
                          "--out", str(tmp_path / "a"), "--no-baselines", "--quiet"]) == cli.INTERRUPTED
     err = capsys.readouterr().err
-    assert "interrupted after 2 of 6 steps; nothing was saved (--checkpoint-every 0)" in err, err
+    assert "interrupted; nothing was saved (--checkpoint-every 0)" in err, err
     assert not (tmp_path / "a").exists()
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--checkpoint-every",
                             "-1"], "--checkpoint-every: must be >= 0, got -1")
@@ -267,7 +270,7 @@ def test_fit_reports_the_linear_baselines_at_the_same_k(fitted, bar, tmp_path, d
 def test_fit_says_and_records_a_collapsed_network(capsys, monkeypatch, tmp_path, data_dir):
     """fit's collapse warning (forced here by a threshold no model passes) reaches stderr as one line even with
     --quiet, and report.json keeps it."""
-    monkeypatch.setattr(mm, "COLLAPSE_SPREAD", 10.0)
+    monkeypatch.setattr(tr, "COLLAPSE_SPREAD", 10.0)
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
                      "--no-baselines"]) == 0
@@ -289,19 +292,19 @@ def test_fit_force_replaces_and_cleans_stale_components(tmp_path, data_dir):
     assert cli.main(["fit", str(data_dir), "-K", "3", "--out", str(out), "--steps", "2", "--quiet"]) == 0
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "2", "--quiet",
                      "--force", "--train-every", "2"]) == 0
-    assert mm.Model.load(out / "model.npz").n_components == 2
+    assert Model.load(out / "model.npz").n_components == 2
     assert len(list((out / "components").glob("rank*.obj"))) == 2
     assert json.loads((out / "report.json").read_text())["train"] == [0, 2, 4, 6, 8]
 
 
-@pytest.mark.parametrize("option, value, names", [("optimizer", "lbfgs", (cli.OPTIMIZERS, mm.OPTIMIZERS)),
-                                                   ("init", "pca", (cli.INITS, mm.INITS))])
+@pytest.mark.parametrize("option, value, names", [("optimizer", "lbfgs", (cli.OPTIMIZERS, tr.OPTIMIZERS)),
+                                                   ("init", "pca", (cli.INITS, tr.INITS))])
 def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option, value, names):
     assert names[0] == names[1]          # the CLI spells the library's choices out (no JAX import for --help)
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
                      f"--{option}", value]) == 0
-    assert mm.Model.load(out / "model.npz").settings[option] == value
+    assert Model.load(out / "model.npz").settings[option] == value
     assert json.loads((out / "report.json").read_text())["settings"][option] == value
 
 
@@ -332,16 +335,16 @@ def test_fit_batch_size_and_learning_rate_reach_the_library(tmp_path, data_dir, 
     """--batch-size and --learning-rate are fit's batch_size and learning_rate (recorded in the model's settings);
     left out, fit's own defaults (the full batch, 1e-3) apply."""
     seen = []
-    fit = mm.fit
-    monkeypatch.setattr(mm, "fit", lambda *a, **kw: (seen.append(kw), fit(*a, **kw))[1])
+    fit = tr.fit
+    monkeypatch.setattr(tr, "fit", lambda *a, **kw: (seen.append(kw), fit(*a, **kw))[1])
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
                      "--batch-size", "4", "--learning-rate", "2e-3", "--test-every", "5"]) == 0
-    settings = mm.Model.load(out / "model.npz").settings
+    settings = Model.load(out / "model.npz").settings
     assert (settings["batch_size"], settings["learning_rate"]) == (4, 2e-3)
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "1", "--quiet", "--force"]) == 0
     assert seen[-1]["batch_size"] is None and "learning_rate" not in seen[-1]
-    assert mm.Model.load(out / "model.npz").settings["learning_rate"] == 1e-3
+    assert Model.load(out / "model.npz").settings["learning_rate"] == 1e-3
 
 
 def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
@@ -386,7 +389,7 @@ def test_fit_refuses_an_output_it_cannot_create_before_training(capsys, tmp_path
 
     with monkeypatch.context() as patched:
         patched.setattr(io, "load_sequence", too_late)
-        patched.setattr(mm, "fit", too_late)
+        patched.setattr(tr, "fit", too_late)
         run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "file" / "run"),
                                 "--steps", "1000000"], "cannot create the output folder")
     nested = tmp_path / "a" / "b" / "run"
@@ -421,7 +424,7 @@ def test_reconstruct_writes_each_input_under_its_name(fitted, data_dir, bar, tmp
                      "--quiet"]) == 0
     names = sorted(p.name for p in data_dir.glob("*.obj"))
     assert sorted(p.name for p in out.iterdir()) == names
-    model = mm.Model.load(fitted / "model.npz")
+    model = Model.load(fitted / "model.npz")
     expected = model.reconstruct(bar.frames[3])[0]
     expected += bar.frames[3].mean(axis=0) - expected.mean(axis=0)
     got = io.load_sequence(out / "frame_0003.obj").frames[0]
@@ -451,8 +454,8 @@ def test_reconstruct_aligns_by_default_when_the_model_was_fitted_with_align(caps
     run = tmp_path / "aligned_fit"
     assert cli.main(["fit", str(tmp_path / "moved"), "-K", str(K), "--out", str(run), "--steps", "40", "--align",
                      "--no-baselines", "--quiet"]) == 0
-    assert mm.Model.load(run / "model.npz").settings["align"] is True
-    assert mm.Model.load(fitted / "model.npz").settings["align"] is False
+    assert Model.load(run / "model.npz").settings["align"] is True
+    assert Model.load(fitted / "model.npz").settings["align"] is False
     outputs = {}
     for model, flags in ((run, []), (run, ["--align"]), (run, ["--no-align"]), (fitted, []), (fitted, ["--no-align"])):
         out = tmp_path / f"out{len(outputs)}"
@@ -488,7 +491,7 @@ def test_reconstruct_user_errors(capsys, fitted, data_dir, tmp_path):
 # --- synthesize and components --------------------------------------------------------------------------------
 
 def test_synthesize_is_eq9_of_the_library(fitted, tmp_path):
-    model = mm.Model.load(fitted / "model.npz")
+    model = Model.load(fitted / "model.npz")
     codes = np.load(fitted / "codes.npy") if (fitted / "codes.npy").exists() else model.train_codes
     out, png = tmp_path / "new.obj", tmp_path / "new.png"
     assert cli.main(["synthesize", "--model", str(fitted / "model.npz"), "--weights", "1=1.0, 3=0.5",
@@ -515,7 +518,7 @@ def test_synthesize_user_errors(capsys, fitted, tmp_path):
     assert (tmp_path / "s.obj").read_text() == "mine"
     lonely = tmp_path / "lonely"   # a model file without training codes, and no codes.npy beside it
     lonely.mkdir()
-    model = mm.Model.load(fitted / "model.npz")
+    model = Model.load(fitted / "model.npz")
     if getattr(model, "train_codes", None) is not None:
         model.train_codes = None
     model.save(lonely / "model.npz")
@@ -627,33 +630,44 @@ def test_python_dash_m_meshae_help():
         assert command in done.stdout
 
 
-def test_the_continue_command_replaces_every_earlier_resume_and_keeps_the_rest():
+def test_the_continue_command_replaces_every_earlier_resume_and_keeps_the_rest(tmp_path):
     """Ctrl-C in a run that was itself resumed: the printed command drops the old --resume (both spellings) and
-    keeps every other option in its place, so it is the user's command with only the checkpoint changed; 130 is
-    the exit status shells give Ctrl-C; a run stopped before its first step has no command to continue."""
+    keeps every other option in its place, so it is the user's command with only the checkpoint changed (the
+    newest in DIR/checkpoints; before the first, the one resumed from); 130 is the exit status shells give Ctrl-C;
+    Ctrl-C before training started has no command to continue."""
     from argparse import Namespace
-    from pathlib import Path
 
+    out = tmp_path / "run dir"
     argv = ["fit", "data", "--resume", "old/step_000005.npz", "-K", "4", "--resume=older/checkpoints", "--out",
-            "run dir", "--steps", "12", "--quiet"]
-    done, command = cli._resume_hint(mm.TrainingInterrupted(7, Path("run dir/checkpoints/step_000007.npz")),
-                                     Namespace(steps=12, argv=argv))
-    assert done == " after 7 of 12 steps, which are saved in run dir/checkpoints/step_000007.npz"
-    assert shlex.split(command) == ["meshae", "fit", "data", "-K", "4", "--out", "run dir", "--steps", "12",
-                                    "--quiet", "--resume", "run dir/checkpoints/step_000007.npz"]
-    assert cli._resume_hint(mm.TrainingInterrupted(0, None), Namespace(steps=12, argv=argv)) == \
-        (" before the first of 12 steps was done", "")
-    assert cli._resume_hint(KeyboardInterrupt(), Namespace(steps=12, argv=argv)) == ("", "")
+            str(out), "--steps", "12", "--quiet"]
+    args = Namespace(steps=12, argv=argv, out=out, checkpoint_every=2, resume=Path("older/step_000003.npz"),
+                     training=True)
+    (out / "checkpoints").mkdir(parents=True)
+    for step in (4, 6):
+        (out / "checkpoints" / f"step_{step:06d}.npz").write_bytes(b"")
+    saved = out / "checkpoints" / "step_000006.npz"
+    done, command = cli._resume_hint(args)
+    assert done == f"; the last checkpoint, after 6 of 12 steps, is {saved}"
+    assert shlex.split(command) == ["meshae", "fit", "data", "-K", "4", "--out", str(out), "--steps", "12",
+                                    "--quiet", "--resume", str(saved)]
+    for p in (out / "checkpoints").iterdir():
+        p.unlink()
+    done, command = cli._resume_hint(args)
+    assert done == "; the last checkpoint, after 3 of 12 steps, is older/step_000003.npz"
+    assert shlex.split(command)[-2:] == ["--resume", "older/step_000003.npz"]
+    assert cli._resume_hint(Namespace(**{**vars(args), "resume": None})) == \
+        ("; nothing was saved (the first checkpoint comes after 2 steps)", "")
+    assert cli._resume_hint(Namespace(**{**vars(args), "training": False})) == ("", "")
     assert cli.INTERRUPTED == 130
 
 
 def test_ctrl_c_from_the_console_prints_the_command_it_was_run_with(capsys, data_dir, tmp_path, monkeypatch):
     """The console script calls main() without argv: the continuing command is built from sys.argv."""
     out = tmp_path / "run"
-    argv = ["fit", str(data_dir), "-K", "2", "--steps", "6", "--checkpoint-every", "5", "--no-baselines", "--quiet",
+    argv = ["fit", str(data_dir), "-K", "2", "--steps", "6", "--checkpoint-every", "2", "--no-baselines", "--quiet",
             "--out", str(out)]
     monkeypatch.setattr(sys, "argv", ["meshae", *argv])
-    _interrupt_step(monkeypatch, 3)
+    _interrupt_step(monkeypatch, 4)
     assert cli.main() == cli.INTERRUPTED
     command = capsys.readouterr().err.splitlines()[-1].strip()
     assert shlex.split(command) == ["meshae", *argv, "--resume", str(out / "checkpoints" / "step_000002.npz")]
@@ -678,9 +692,9 @@ def test_force_with_resume_from_the_folder_being_replaced_keeps_that_checkpoint(
     argv = ["fit", str(data_dir), "-K", "2", "--checkpoint-every", "2", "--no-baselines", "--quiet", "--out",
             str(out)]
     assert cli.main(argv + ["--steps", "3"]) == 0
-    first = mm.Model.load(out / "model.npz")
+    first = Model.load(out / "model.npz")
     assert cli.main(argv + ["--steps", "5", "--force", "--resume", str(out / "checkpoints")]) == 0
-    longer = mm.Model.load(out / "model.npz")
+    longer = Model.load(out / "model.npz")
     assert len(longer.history["total"]) == 5 and np.array_equal(longer.history["total"][:3], first.history["total"])
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_000005.npz"]
 
@@ -691,7 +705,7 @@ def test_a_batch_of_every_training_shape_is_allowed_and_an_infinite_rate_refused
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "1", "--quiet", "--no-baselines",
                      "--batch-size", "8", "--test-every", "5", "--checkpoint-every", "0"]) == 0
-    assert mm.Model.load(out / "model.npz").settings["batch_size"] == 8
+    assert Model.load(out / "model.npz").settings["batch_size"] == 8
     capsys.readouterr()
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--learning-rate", "inf"],
                    "--learning-rate: must be a positive number, got inf")

@@ -6,7 +6,7 @@ import trimesh
 
 import meshae
 from meshae import config, mesh, sequence
-from meshae.selfcheck import assert_matches_library
+from meshae.course.selfcheck import assert_matches_library
 
 
 def _tetra():
@@ -75,11 +75,12 @@ def test_sequence_rejects_bad_input_clearly(change, message):
 
 def test_fast_mode_is_read_at_call_time(monkeypatch):
     monkeypatch.delenv("MESHAE_FAST", raising=False)
-    assert not config.fast_mode() and config.train_steps() == config.FULL_TRAIN_STEPS
-    assert config.FAST_TRAIN_STEPS <= config.FULL_TRAIN_STEPS
+    assert not config.fast_mode()
+    full_model = config.shared_model_file("07_body")
     full = config.dataset_size("articulated")
     monkeypatch.setenv("MESHAE_FAST", "1")
-    assert config.fast_mode() and config.train_steps() == config.FAST_TRAIN_STEPS
+    assert config.fast_mode()
+    assert config.shared_model_file("07_body") != full_model         # the modes train on other meshes
     assert config.dataset_size("articulated")["n_verts"] < full["n_verts"]
     assert "fast" in config.describe()
     monkeypatch.setenv("MESHAE_FAST", "0")
@@ -91,7 +92,7 @@ def test_sizes_match_the_paper_by_default_and_stay_small_in_fast_mode():
     for name, size in config.FULL_SIZES.items():
         assert 2000 <= size["n_verts"] <= 5000 and 50 <= size["n_frames"] <= 150, name
         assert config.FAST_SIZES[name]["n_verts"] <= 1000, name
-    assert config.FULL_TRAIN_STEPS == 2000           # the authors' setting (notes, section 2)
+    assert config.TRAIN_STEPS == 2000                # the authors' setting, in both modes
 
 
 def test_dataset_size_returns_a_copy_and_names_unknown_datasets():

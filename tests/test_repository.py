@@ -178,7 +178,7 @@ def test_notebooks_do_not_import_each_other(path):
 # --- dependencies run one way ----------------------------------------------------------------------
 
 PLOTTING = {"matplotlib", "pyvista", "vtk"}
-TOP_LAYER = {"viz", "cli", "grade", "__main__"}   # modules allowed to plot
+TOP_LAYER = {"viz", "cli", "__main__"}   # modules allowed to plot
 
 
 def _imports(path: Path) -> set[str]:
@@ -226,8 +226,15 @@ def test_acap_stands_alone():
         assert local in allowed or local.startswith("_acap"), f"acap imports {mod}"
 
 
+@pytest.mark.parametrize("path", sorted(LIB.glob("*.py")), ids=lambda p: p.name)
+def test_the_method_never_imports_the_course_tooling(path):
+    """meshae.course (checks, nbgrader, self-checks) sits beside the method: the method's modules never need it."""
+    bad = {m for m in _imports(path) if _local(m) == "course" or m.startswith("meshae.course")}
+    assert not bad, f"{path.name} imports the course tooling: {sorted(bad)}"
+
+
 # Infrastructure of the course and the command line, not a piece of the method: no notebook teaches it.
-NOT_TAUGHT = {"__init__", "__main__", "errors", "config", "selfcheck", "checks", "assignments", "grade", "cli"}
+NOT_TAUGHT = {"__init__", "__main__", "errors", "config", "cli", "validate"}
 TAUGHT = re.compile(r"Taught in notebooks? (\d\d(?:, \d\d)*) \(")
 
 

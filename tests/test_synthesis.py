@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 import data_gen
+import meshae
 from meshae import analysis, synthesis
-from meshae import model as mm
 
 
 @pytest.fixture(scope="module")
 def trained():
     bar = data_gen.twisting_bar(n_verts=200, n_frames=10)
-    model = mm.fit(bar, n_components=4, steps=200, progress=False)
+    model = meshae.fit(bar, n_components=4, steps=200, progress=False)
     codes = model.encode(bar.frames)
     return model, codes, analysis.components(model, codes=codes)
 

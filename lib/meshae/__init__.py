@@ -16,17 +16,21 @@ from . import (
     mesh,
     metrics,
     model,
+    network,
     sequence,
     sparsity,
     synthesis,
+    train,
+    validate,
 )
 from .errors import MeshError
-from .model import Model, fit
+from .model import Model
 from .sequence import MeshSequence
+from .train import fit
 
 __all__ = [
     "MeshError", "MeshSequence", "Model", "fit",
     "acap", "analysis", "baselines", "config", "control", "conv", "geodesic", "io", "mesh", "metrics", "model",
-    "sequence", "sparsity", "synthesis",
+    "network", "sequence", "sparsity", "synthesis", "train", "validate",
 ]
 __version__ = "0.1.0"

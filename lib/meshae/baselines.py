@@ -21,6 +21,7 @@ import numpy as np
 
 from . import _splocs, acap
 from .errors import MeshError
+from .validate import as_sequence, check_features, check_int
 
 SPACES = ("positions", "acap")
 
@@ -96,11 +97,8 @@ class PCA(_Basis):
         ``features``: precomputed unscaled ACAP features of the frames (``space="acap"`` only). Raises
         ValueError when K < 1 or K exceeds the number of training shapes (at most N directions exist).
         """
-        from .model import _as_sequence, _check_features
-
-        seq = _as_sequence(data)
-        if isinstance(n_components, bool) or not isinstance(n_components, (int, np.integer)) or n_components < 1:
-            raise ValueError(f"n_components must be an integer >= 1, got {n_components!r}")
+        seq = as_sequence(data)
+        n_components = check_int(n_components, "n_components")
         if n_components > seq.n_frames:
             raise ValueError(f"PCA cannot have {n_components} components from {seq.n_frames} training shapes "
                              f"(at most {seq.n_frames})")
@@ -109,7 +107,7 @@ class PCA(_Basis):
             Y = seq.frames
         else:
             feats = self._features(seq.rest, seq.frames, seq.faces) if features is None else features
-            feats = _check_features(feats, seq.n_verts, "PCA.fit: training features")
+            feats = check_features(feats, seq.n_verts, "PCA.fit: training features")
             if self.scaled:
                 self._cache["scaler"] = acap.FeatureScaler().fit(feats)
                 feats = self._cache["scaler"].transform(feats)
@@ -239,9 +237,7 @@ class SPLOCS(_Basis):
 
         ValueError when K < 1 or K exceeds the vertex count (each component needs its own centre vertex).
         """
-        from .model import _as_sequence
-
-        seq = _as_sequence(data)
+        seq = as_sequence(data)
         self._cache = {"rest": seq.rest, "faces": seq.faces}
         X, rest = self._to_space(seq.frames, features)
         self.result = _splocs.splocs(X, rest, seq.faces, n_components, d_min=self.d_min, d_max=self.d_max,

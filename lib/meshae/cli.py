@@ -50,9 +50,9 @@ MODEL_FILE, REPORT_FILE, CODES_FILE, COMPONENTS_DIR = "model.npz", "report.json"
 CHECKPOINTS_DIR = "checkpoints"
 #: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
 INTERRUPTED = 130
-#: ``meshae.model.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (a test keeps them equal).
+#: ``meshae.train.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (a test keeps them equal).
 OPTIMIZERS = ("adam", "lbfgs")
-#: ``meshae.model.INITS``, likewise.
+#: ``meshae.train.INITS``, likewise.
 INITS = ("normal", "pca")
 #: Components drawn in the gallery picture (all are written as meshes and single PNGs).
 GALLERY_SIZE = 12
@@ -88,8 +88,8 @@ def main(argv=None) -> int:
     except (UsageError, MeshError, ValueError, OSError) as err:   # OSError: missing, existing, unwritable paths
         print(f"meshae: error: {_one_line(err)}", file=sys.stderr)
         return USER_ERROR
-    except KeyboardInterrupt as err:
-        done, command = _resume_hint(err, args)
+    except KeyboardInterrupt:
+        done, command = _resume_hint(args)
         print(f"meshae: interrupted{done} (files are renamed into place only when complete)"
               + (f"; continue with:\n  {command}" if command else ""), file=sys.stderr)
         return INTERRUPTED
@@ -99,15 +99,23 @@ def main(argv=None) -> int:
     return 0
 
 
-def _resume_hint(err: KeyboardInterrupt, args) -> tuple[str, str]:
-    """For a training interrupted by Ctrl-C: the steps done and where they are kept, and the command that
-    continues ("" when there is none)."""
-    step, checkpoint = getattr(err, "step", None), getattr(err, "checkpoint", None)
-    if step is None or args is None:
+def _resume_hint(args) -> tuple[str, str]:
+    """For a training interrupted by Ctrl-C: the last checkpoint and the steps it holds, and the command that
+    continues from it ("" when there is none). The checkpoint is the newest in DIR/checkpoints, else the one the
+    run resumed from."""
+    if args is None or not getattr(args, "training", False):   # Ctrl-C before training started
         return "", ""
+    from . import train as training
+
+    folder = args.out / CHECKPOINTS_DIR
+    checkpoint = training.latest_checkpoint(folder) if args.checkpoint_every and folder.is_dir() else None
+    if checkpoint is None and args.resume is not None:
+        checkpoint = training.latest_checkpoint(args.resume) if args.resume.is_dir() else args.resume
     if checkpoint is None:
-        return (f" after {step} of {args.steps} steps; nothing was saved (--checkpoint-every 0)" if step else
-                f" before the first of {args.steps} steps was done"), ""
+        return ("; nothing was saved" + (" (--checkpoint-every 0)" if not args.checkpoint_every else
+                                         f" (the first checkpoint comes after {args.checkpoint_every} steps)"), "")
+    step = training.checkpoint_step(checkpoint)
+    held = f", after {step} of {args.steps} steps," if step is not None else ""
     kept, skip = [], False
     for a in args.argv:   # the same command line with its --resume replaced
         if skip or a == "--resume":
@@ -115,7 +123,7 @@ def _resume_hint(err: KeyboardInterrupt, args) -> tuple[str, str]:
             continue
         if not a.startswith("--resume="):
             kept.append(a)
-    return (f" after {step} of {args.steps} steps, which are saved in {checkpoint}",
+    return (f"; the last checkpoint{held} is {checkpoint}",
             f"meshae {shlex.join(kept + ['--resume', str(checkpoint)])}")
 
 
@@ -141,8 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_positive_int, default=2000, help="optimiser steps (default 2000, the authors' "
                    "for Adam)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
-                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's; a "
-                   "whole fit took 2 to 13 times as long on the course's meshes)")
+                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's)")
     p.add_argument("--batch-size", type=_positive_int, metavar="B", help="Adam on B training shapes per step, "
                    "drawn afresh at every step (seeded by --seed), instead of all of them (the authors' full batch, "
                    "the default): a step's time grows with B, for sequences of many frames. Not with lbfgs")
@@ -150,12 +157,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "1e-3, the authors'); lbfgs takes its step lengths from its line search")
     p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
                    "weights) or pca (start where the network's linear part is PCA of the training features, "
-                   "squashed by the decoder's tanh; one layer only: after 2000 Adam steps the held-out error was from "
-                   "1.2 %% higher to 5.7 times lower on the course's meshes; with lbfgs it did worse than the default)")
+                   "squashed by the decoder's tanh; one layer only; a better start for adam on most meshes, not for "
+                   "lbfgs)")
     p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1, the authors'; "
-                   "on the course's body with 100 training poses, K = 50, 2 and 3 layers ended 2000 Adam steps at "
-                   "a held-out E_rms of 96 and 112 against 60 for one)")
+                   "more layers are harder to train and generalised worse on the course's meshes)")
     split = p.add_mutually_exclusive_group()
     split.add_argument("--test-every", type=_positive_int, metavar="k", help="hold out every k-th shape (shapes "
                        "k-1, 2k-1, ...) for testing; report.json gives E_rms on them")
@@ -166,8 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", type=Path, metavar="FILE", help="the reference mesh (default: the first file)")
     p.add_argument("--checkpoint-every", type=_count, default=200, metavar="N", help="every N steps keep the "
                    f"training state in DIR/{CHECKPOINTS_DIR}/ (the latest only; 0: never), so that Ctrl-C or a crash "
-                   "loses at most N steps; Ctrl-C also saves the steps done and prints the command that continues "
-                   "(default 200)")
+                   "loses at most N steps; after Ctrl-C the command that continues from it is printed (default 200)")
     p.add_argument("--resume", type=Path, metavar="CHECKPOINT", help="continue the run that wrote CHECKPOINT (a "
                    f"file, or a folder such as DIR/{CHECKPOINTS_DIR}: its latest), with the same DATA and options; "
                    "--steps counts from the start, so a larger --steps trains a finished run further. The result is "
@@ -177,8 +182,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "same K, fitted on the same training shapes, to compare the autoencoder with)")
     p.add_argument("--splocs", action="store_true", help="also fit SPLOCS (Neumann et al. 2013, the reference "
                    "defaults) on positions and on ACAP features with K components on the training shapes, the "
-                   "sparse localized baselines of the paper's Table 1, and give their E_rms too (1.4 s and 3.9 s "
-                   "at 2.2k vertices, 70 shapes, K = 50; 22 s and 40 s at 20k vertices)")
+                   "sparse localized baselines of the paper's Table 1, and give their E_rms too (slower than the "
+                   "PCA baselines, and more so on large meshes)")
     _common(p)
     p.set_defaults(run=cmd_fit)
 
@@ -271,7 +276,7 @@ def _weights(text: str) -> dict:
 def cmd_fit(args) -> None:
     """``meshae fit``: load, (align), split, train, and write model, codes, report and component gallery."""
     from . import acap, io, metrics
-    from . import model as mm
+    from . import train as training
 
     if args.init == "pca" and args.layers != 1:
         raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
@@ -297,7 +302,7 @@ def cmd_fit(args) -> None:
         test = np.arange(args.test_every - 1, n, args.test_every, dtype=np.int64)
         train = np.setdiff1d(np.arange(n), test)
     elif args.train_every:
-        train, test = mm.split_every(n, args.train_every)
+        train, test = training.split_every(n, args.train_every)
     else:
         train, test = np.arange(n), np.arange(0)
     if len(train) < 2:
@@ -315,15 +320,16 @@ def cmd_fit(args) -> None:
     checkpoints = out / CHECKPOINTS_DIR if args.checkpoint_every else None
     if args.force:   # an earlier run's checkpoints in the folder being replaced: not this run's to resume
         _remove_checkpoints(out / CHECKPOINTS_DIR, keep=args.resume)
+    args.training = True   # from here on, Ctrl-C leaves checkpoints to continue from (_resume_hint)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
-        model = mm.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
+        model = training.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
                        optimizer=args.optimizer, init=args.init, progress=not args.quiet, batch_size=args.batch_size,
                        **({"learning_rate": args.learning_rate} if args.learning_rate else {}),
                        checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1, keep_checkpoints=1,
                        resume=args.resume)
     ours = [w for w in caught if str(w.message).startswith("meshae.")]
-    final_checkpoint = mm.latest_checkpoint(checkpoints) if checkpoints else None
+    final_checkpoint = training.latest_checkpoint(checkpoints) if checkpoints else None
     if checkpoints:   # the folder keeps the latest only, the one resumed from included when it lies there
         _remove_checkpoints(checkpoints, keep=final_checkpoint)
     for w in caught:
@@ -598,8 +604,8 @@ def _model_file(path: Path) -> Path:
 
 
 def _load_model(path: Path):
-    from . import model as mm
-    return mm.Model.load(_model_file(path))
+    from .model import Model
+    return Model.load(_model_file(path))
 
 
 def _load_codes(model, model_path: Path) -> np.ndarray:
@@ -694,14 +700,14 @@ def _resumed_checkpoints(out: Path, resume) -> tuple:
 def _remove_checkpoints(folder: Path, keep) -> None:
     """Remove the training checkpoints (``step_*.npz``) in ``folder``, except ``keep`` (the one resumed from, or a
     folder: then its latest, which resuming reads)."""
-    from . import model as mm
+    from . import train as training
 
     if not folder.is_dir():
         return
     keep = None if keep is None else Path(keep)
     if keep is not None and keep.is_dir():
-        keep = mm.latest_checkpoint(keep)
-    for p in folder.glob(mm._CHECKPOINT_GLOB):   # the library's own pattern for its checkpoint files
+        keep = training.latest_checkpoint(keep)
+    for p in folder.glob(training.CHECKPOINT_GLOB):   # the library's own pattern for its checkpoint files
         if keep is None or not p.samefile(keep):
             p.unlink()
 

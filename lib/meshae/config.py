@@ -2,11 +2,11 @@
 
 ``MESHAE_FAST=1`` (set by ``make test`` and CI) selects small meshes and few
 frames so that every notebook executes in seconds; without it a
-reader gets sizes near the paper's datasets (2-5k vertices, 50-150 frames,
-2000 training steps). This module is the only place that reads the switch:
-notebooks and generators ask :func:`dataset_size` and :func:`train_steps`
-instead of hard-coding a CI shortcut. It also says where the notebooks keep
-the models that more than one of them trains alike (:func:`cache_dir`).
+reader gets sizes near the paper's datasets (2-5k vertices, 50-150 frames).
+This module is the only place that reads the switch: notebooks and
+generators ask :func:`dataset_size` instead of hard-coding a CI shortcut.
+Both modes train for :data:`TRAIN_STEPS`. It also says where notebook 07
+leaves its model for notebook 08 (:func:`shared_model_file`).
 """
 
 from __future__ import annotations
@@ -40,11 +40,10 @@ EVALUATION_SIZES = {
     "bumps": {"n_verts": 1200, "n_frames": 40},
 }
 
-#: Training steps of the autoencoder (the authors ran 2000, full batch). Fast mode keeps all 2000: at
-#: 150 or 600 steps the autoencoder had not yet beaten even the mean training shape on held-out frames
-#: (notebook 06 measures it), and at fast sizes 2000 steps take well under a minute.
-FULL_TRAIN_STEPS = 2000
-FAST_TRAIN_STEPS = 2000
+#: Training steps of the autoencoder, the authors' 2000 (full batch), in both modes: with far fewer the
+#: autoencoder does not yet beat even the mean training shape on held-out frames (notebook 06 shows it), and
+#: the fast sizes make 2000 steps quick anyway.
+TRAIN_STEPS = 2000
 
 
 def fast_mode() -> bool:
@@ -72,30 +71,15 @@ def _size(table: dict, name: str) -> dict:
         raise KeyError(f"unknown dataset {name!r}; known: {sorted(table)}") from None
 
 
-def train_steps() -> int:
-    """Number of full-batch Adam steps for the autoencoder in the current mode."""
-    return FAST_TRAIN_STEPS if fast_mode() else FULL_TRAIN_STEPS
-
-
-#: Values of ``MESHAE_CACHE_DIR`` that turn the notebooks' model cache off.
-CACHE_OFF = {"0", "off", "no", "false", "none"}
-
-
-def cache_dir() -> Path | None:
-    """The folder for ``meshae.fit(..., cache_dir=...)`` in notebooks that train the same model as another one
-    (07 and 08): ``MESHAE_CACHE_DIR`` if set (None, no cache, for one of :data:`CACHE_OFF`), else
-    ``$XDG_CACHE_HOME/meshae/models``, else ``~/.cache/meshae/models``. Safe to delete at any time.
-    """
-    value = os.environ.get("MESHAE_CACHE_DIR", "").strip()
-    if value.lower() in CACHE_OFF:
-        return None
-    if value:
-        return Path(value).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME", "").strip()
-    return (Path(base) if base else Path.home() / ".cache") / "meshae" / "models"
+def shared_model_file(name: str) -> Path:
+    """Where a notebook saves a trained model that a later notebook may reuse (07's body model, for 08):
+    ``build/models/NAME-fast.npz`` (or ``-full``) at the top of the repository, ignored by git and safe to
+    delete. One file per mode, since the two modes train on meshes of different sizes."""
+    mode = "fast" if fast_mode() else "full"
+    return Path(__file__).resolve().parents[2] / "build" / "models" / f"{name}-{mode}.npz"
 
 
 def describe() -> str:
     """One line a notebook prints so the reader knows which sizes ran."""
     mode = "fast (MESHAE_FAST=1)" if fast_mode() else "full"
-    return f"meshae sizes: {mode}; training steps {train_steps()}"
+    return f"meshae sizes: {mode}; training steps {TRAIN_STEPS}"

@@ -33,8 +33,9 @@ import optax
 from jax.experimental import sparse as jsparse
 
 from . import acap, geodesic
-from . import model as mm
 from .errors import MeshError
+from .model import Model
+from .network import decode_scaled
 
 #: Control points are padded (and masked) to a multiple of this many, so that one compiled L-BFGS iteration
 #: serves every count up to it.
@@ -207,7 +208,7 @@ def model_features_function(model):
     limit = model.scaler.LIMIT
 
     def features(z):
-        X = mm.decode_scaled(params, op, z[None].astype(jnp.float32))[0]
+        X = decode_scaled(params, op, z[None].astype(jnp.float32))[0]
         return lo + (X + limit) * (hi - lo) / (2 * limit)
 
     return features
@@ -282,7 +283,7 @@ def _affine_features(method):
 def _entries(owner) -> dict:
     """``owner``'s memo, emptied when what it was computed from changed: a model's parameters (replaced, not
     mutated, by training) or a basis's components (replaced by every ``fit``)."""
-    state = owner.params if isinstance(owner, mm.Model) else owner.components
+    state = owner.params if isinstance(owner, Model) else owner.components
     entry = _MEMO.get(owner)
     if entry is None or entry[0] is not state:
         entry = _MEMO[owner] = (state, {})

@@ -1,23 +1,25 @@
-"""The reference checks of the course's exercises: one definition, used by the grader and by the library's tests.
+"""The reference checks of the course's exercises: one definition, used by the autograder and the library's tests.
 
 Each exercise of the course (a function in a notebook whose body sits between ``### BEGIN SOLUTION`` and
-``### END SOLUTION``, see :mod:`meshae.assignments`) has an entry in :data:`EXERCISES`: the notebook it lives
-in, the name and signature of the function, the library function it must agree with (:attr:`Exercise.reference`,
-wrapped to the notebook's signature) and a few *checks*. A check takes a candidate function, calls it on small
-meshes built here (no dataset, nothing from ``data_gen``: a check runs in well under a second), and raises
-:class:`CheckFailed` with the expected and obtained values and the tolerance when the candidate is wrong.
+``### END SOLUTION``, in an nbgrader solution cell whose ``grade_id`` is the exercise's name, see
+:mod:`meshae.course.assignments`) has an entry in :data:`EXERCISES`: the notebook it lives in, the name and
+signature of the function, the library function it must agree with (:attr:`Exercise.reference`, wrapped to the
+notebook's signature) and a few *checks*. A check takes a candidate function, calls it on small meshes built here
+(no dataset, nothing from ``data_gen``), and raises :class:`CheckFailed` with the expected and obtained values and
+the tolerance when the candidate is wrong.
 
 - ``tests/test_checks.py`` runs every check against :attr:`Exercise.reference` (so each check passes on correct
   code) and against a deliberately wrong implementation (so each check can fail);
-- ``python -m meshae.grade`` runs the same checks on the functions a student wrote, inside a Jupyter kernel, via
-  :func:`run_exercise`, which returns a JSON-ready report.
+- the notebook's graded test cell (nbgrader ``grade: true``, right after the exercise) calls :func:`grade` on the
+  student's function: it prints which check failed, with the expected and obtained values and the tolerance, and
+  raises, so that ``nbgrader autograde`` gives the cell's points only when every check passes.
 
 Tolerances are as tight as the arithmetic allows: about 1e-10 relative where the library computes in float64
 the same formula in another order, about 1e-5 where the library runs in JAX's float32 (Eq. 1, Lambda, Omega, the
 decoder), exact where nothing is computed (indices, codes copied from the training extremes).
 
 Adding an exercise: write its checks here (a function ``candidate -> None`` raising :class:`CheckFailed`), add an
-:class:`Exercise` to :data:`EXERCISES` whose ``name`` is the notebook's tag ``exercise:NAME``, and a wrong
+:class:`Exercise` to :data:`EXERCISES` whose ``name`` is the solution cell's ``grade_id``, and a wrong
 implementation to ``tests/test_checks.py``.
 """
 
@@ -29,8 +31,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import acap, analysis, conv, mesh, sparsity, synthesis
-from . import model as mm
+from .. import acap, analysis, conv, mesh, sparsity, synthesis
+from .. import model as mm
+from .. import network as net
 
 
 class CheckFailed(AssertionError):
@@ -554,19 +557,19 @@ def _loss_case(seed: int = 3, K: int = 4):
     X = np.asarray(acap.FeatureScaler().fit(feats).transform(feats), np.float32)
     chord = np.linalg.norm(verts[:, None] - verts[None], axis=-1) / 2
     lam = np.asarray(sparsity.support_weights(chord), np.float32)
-    params = mm.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
+    params = net.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
     return params, conv.neighbour_mean_operator(faces, len(verts)), lam, X
 
 
 def _loss_compare(candidate, what, **hyper):
     params, op, lam, X = _loss_case()
-    expected = mm.loss_terms(params, op, lam, X, **hyper)
+    expected = net.loss_terms(params, op, lam, X, **hyper)
     obtained = candidate(params, op, lam, X, **hyper)
-    if not isinstance(obtained, dict) or not set(mm.LOSS_TERMS) <= set(obtained):
-        raise CheckFailed(f"loss_terms must return a dict with the keys {list(mm.LOSS_TERMS)}",
-                          expected=list(mm.LOSS_TERMS), obtained=type(obtained).__name__ if not isinstance(
+    if not isinstance(obtained, dict) or not set(net.LOSS_TERMS) <= set(obtained):
+        raise CheckFailed(f"loss_terms must return a dict with the keys {list(net.LOSS_TERMS)}",
+                          expected=list(net.LOSS_TERMS), obtained=type(obtained).__name__ if not isinstance(
                               obtained, dict) else sorted(obtained))
-    for key in sorted(mm.LOSS_TERMS, key=lambda k: k == "total"):   # the parts first: they say which is wrong
+    for key in sorted(net.LOSS_TERMS, key=lambda k: k == "total"):   # the parts first: they say which is wrong
         assert_close(float(obtained[key]), float(expected[key]), f"{key} {what}", rtol=2e-5, atol=1e-6)
 
 
@@ -589,7 +592,7 @@ def _small_model(K: int = 4, seed: int = 0):
     frames = _twist(verts, [0, 40, 80, 120], bend=0.2)
     feats = acap.features(verts, frames, faces)
     scaler = acap.FeatureScaler().fit(feats)
-    params = mm.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
+    params = net.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
     params = jax.tree_util.tree_map(np.asarray, params)
     settings = {"n_components": K, "layers": 1, "weights": acap.DEFAULT_WEIGHTS}
     model = mm.Model(rest=verts, faces=faces, scaler=scaler, params=params, settings=settings)
@@ -733,7 +736,7 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
     Exercise("loss", "06", "loss_terms", "loss_terms(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0)",
              "Eq. 8: squared error summed over vertices and channels, mean over shapes, + lambda1 Omega + "
              "lambda2 V(Z)",
-             mm.loss_terms,
+             net.loss_terms,
              (Check("every term, the authors' settings", _loss_defaults),
               Check("lambda1, lambda2 and theta are honoured", _loss_hyper))),
     Exercise("components", "07", "my_components", "my_components(model, codes, reference)",
@@ -810,10 +813,6 @@ def _unchanged_inputs(function: str, candidate):
     return call
 
 
-def _is_open(err: BaseException) -> bool:
-    return isinstance(err, NotImplementedError)
-
-
 def _where(err: BaseException) -> str:
     """The innermost frame outside this module: where a candidate raised."""
     frames = [f for f in traceback.extract_tb(err.__traceback__) if not f.filename.endswith("checks.py")]
@@ -823,7 +822,26 @@ def _where(err: BaseException) -> str:
     return f" (in {f.name}, {f.filename} line {f.lineno}: {(f.line or '').strip()[:100]})"
 
 
-def run_exercise(name: str, candidate, setup_error: str | None = None) -> dict:
+def _run_check(check: Check, candidate, function: str) -> dict:
+    """One check's entry of the report; ``message`` "open" when the candidate still raises NotImplementedError."""
+    entry = {"check": check.name, "passed": False, "message": "", "expected": None, "obtained": None,
+             "tolerance": None}
+    try:
+        check.run(candidate)
+    except CheckFailed as err:
+        entry.update(err.as_dict())
+        return entry
+    except NotImplementedError:
+        entry["message"] = "open"
+        return entry
+    except Exception as err:   # noqa: BLE001  (the candidate's own bug, reported)
+        entry["message"] = f"{function} raised {type(err).__name__}: {err}"[:400] + _where(err)
+        return entry
+    entry["passed"] = True
+    return entry
+
+
+def run_exercise(name: str, candidate) -> dict:
     """Run every check of exercise ``name`` on ``candidate``; a JSON-ready report.
 
     ``{"exercise", "function", "passed", "status", "message", "checks": [{"check", "passed", "message",
@@ -835,40 +853,66 @@ def run_exercise(name: str, candidate, setup_error: str | None = None) -> dict:
     report = {"exercise": name, "function": ex.function, "passed": False, "status": "failed", "message": "",
               "checks": []}
     if candidate is None or not callable(candidate):
-        report["status"] = "missing"
-        report["message"] = (f"no function {ex.function} in the notebook" if setup_error is None else
-                             f"the exercise cell did not run: {setup_error}")
+        report.update(status="missing", message=f"no function {ex.function} in the notebook")
         return report
     candidate = _unchanged_inputs(ex.function, candidate)
     for check in ex.checks:
-        entry = {"check": check.name, "passed": False, "message": "", "expected": None, "obtained": None,
-                 "tolerance": None}
+        entry = _run_check(check, candidate, ex.function)
         report["checks"].append(entry)
-        try:
-            check.run(candidate)
-        except CheckFailed as err:
-            entry.update(err.as_dict())
-            continue
-        except Exception as err:   # noqa: BLE001  (the candidate's own bug, reported)
-            if _is_open(err):
-                report["status"] = "open"
-                report["message"] = (f"not done yet: {ex.function} still raises NotImplementedError (replace "
-                                     "'# YOUR CODE HERE' and the raise with your code)")
-                entry["message"] = "not run: the exercise is open"
-                break
-            hint = (" (the grader runs only a notebook's imports, functions and classes, and its exercise cells "
-                    "whole: define what the function uses inside its exercise cell)" if isinstance(err, NameError)
-                    else "")
-            entry["message"] = f"{ex.function} raised {type(err).__name__}: {err}"[:400] + _where(err) + hint
-            continue
-        entry["passed"] = True
+        if entry["message"] == "open":
+            entry["message"] = "not run: the exercise is open"
+            report.update(status="open", message=f"not done yet: {ex.function} still raises NotImplementedError "
+                                                 "(replace '# YOUR CODE HERE' and the raise with your code)")
+            break
     report["passed"] = bool(report["checks"]) and all(c["passed"] for c in report["checks"])
     if report["passed"]:
         report["status"] = "passed"
     elif report["status"] == "failed":
         bad = [c for c in report["checks"] if not c["passed"]]
         report["message"] = f"{len(bad)} of {len(ex.checks)} checks failed"
-    if setup_error is not None:   # the function was defined, but its cell stopped after (or raised): say so
-        report["message"] = (f"{report['message']}; " if report["message"] else "") + \
-            f"its cell did not run to the end: {setup_error}"
     return report
+
+
+# --- what a student reads ---------------------------------------------------------------------------------------
+
+def _check_lines(check: dict, said: set) -> list[str]:
+    """The lines of one failed check; an exception already said for an earlier check is said once."""
+    if check.get("expected") is None and check["message"] in said:
+        return [f"  check '{check['check']}': the same error"]
+    said.add(check["message"])
+    out = [f"  check '{check['check']}': {check['message']}"]
+    if check.get("expected") is not None:
+        out += [f"    expected:  {check['expected']}", f"    obtained:  {check['obtained']}"]
+    if check.get("tolerance"):
+        out.append(f"    tolerance: {check['tolerance']}")
+    return out
+
+
+def format_feedback(report: dict) -> str:
+    """A :func:`run_exercise` report as the text a student acts on: per failed check, expected, obtained and
+    the tolerance."""
+    head = f"exercise {report['exercise']} ({report['function']}): "
+    if report["passed"]:
+        return head + f"all {len(report['checks'])} checks passed"
+    out, said = [head + f"FAILED: {report['message']}"], set()
+    for c in report["checks"]:
+        if not c["passed"] and not c["message"].startswith("not run"):
+            out += _check_lines(c, said)
+    return "\n".join(out)
+
+
+class ExerciseFailed(AssertionError):
+    """Raised by :func:`grade` for an exercise not passed: nbgrader counts a graded cell that raises as 0 points."""
+
+
+def grade(name: str, candidate) -> None:
+    """The body of exercise ``name``'s graded test cell: run its checks on ``candidate`` and print the feedback.
+
+    Prints the feedback when every check passes; raises :class:`ExerciseFailed` (its message
+    is the feedback) otherwise, so that ``nbgrader autograde`` gives the cell its points only for a full pass.
+    """
+    report = run_exercise(name, candidate)
+    text = format_feedback(report)
+    if not report["passed"]:
+        raise ExerciseFailed(text)
+    print(text)

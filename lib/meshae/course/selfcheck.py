@@ -3,9 +3,10 @@
 The library (``lib/meshae``) is the one source of code. A notebook builds a
 didactic version of a function step by step, then calls
 :func:`assert_matches_library` on the same inputs before it switches to the
-library's version. ``tests/test_single_source.py`` fails when a notebook
-defines a function named like a library export without this check, so the two
-cannot drift apart unnoticed.
+library's version. ``tests/test_repository.py``
+(``test_notebook_functions_named_like_the_library_are_checked_against_it``)
+fails when a notebook defines a function named like a library export without
+this check, so the two cannot drift apart unnoticed.
 """
 
 from __future__ import annotations
