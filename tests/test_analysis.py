@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from tolerance import decoded_feature_atol
 
 import data_gen
 from meshae import analysis
@@ -52,10 +53,14 @@ def test_components_match_the_procedure_done_one_dimension_at_a_time(trained, co
         np.testing.assert_array_equal(c.latent, z)
         np.testing.assert_array_equal(c.reference_latent, codes[0])
         # the network runs in float32, and XLA's results depend (in the last bits) on the batch size: the batched
-        # decode of components() and these one-at-a-time decodes agree to float32 rounding, not bitwise
-        np.testing.assert_allclose(c.strength, strength, rtol=1e-5, atol=1e-6 * strength.max())
-        np.testing.assert_allclose(c.distance, dist, rtol=1e-5)
-        assert c.distance >= other * (1 - 1e-5)
+        # decode of components() and these one-at-a-time decodes agree to float32 rounding, not bitwise. Each
+        # scaled entry of either decode is within `entry` of the other's; a norm over 9 (a vertex's strength) or
+        # 9 V entries (the distance) of a difference of two decodes moves by at most 2 sqrt(count) entry.
+        entry = max(decoded_feature_atol(model, z), decoded_feature_atol(model, codes[0]))
+        np.testing.assert_allclose(c.strength, strength, rtol=0, atol=2 * 3 * entry)
+        np.testing.assert_allclose(c.distance, dist, rtol=0, atol=2 * np.sqrt(9 * model.n_verts) * entry)
+        assert c.distance >= other - 2 * np.sqrt(9 * model.n_verts) * entry
+        # positions: those features through one float64 solve; 1e-6 is ten float32 units of the body's size (~4)
         np.testing.assert_allclose(c.positions, model.decode(z)[0], rtol=0, atol=1e-6)
 
 

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerance import sum_error
 
 import data_gen
 import meshae
@@ -46,11 +47,17 @@ def test_adjoint_on_several_components():
 def test_gradients_jax_match_the_library_and_stay_finite_at_the_identity(bar):
     feats = acap.features(bar.rest, bar.frames, bar.faces)
     T = np.asarray(control.gradients_jax(jnp.asarray(feats)))
-    np.testing.assert_allclose(T, acap.gradients_from_features(feats), atol=2e-6)
+
+    # R = I + a K + b K^2 in float32: three terms of size <= 1, sin t / t |K| <= 1 and (1 - cos t) / t^2 |K^2| <= 2,
+    # each a few roundings from its inputs (the features rounded to float32 too); T = R S sums three products
+    def atol(f):
+        return sum_error(3 * 16, np.abs(f[..., 3:]).max())
+
+    np.testing.assert_allclose(T, acap.gradients_from_features(feats), rtol=0, atol=atol(feats))
     near_pi = feats[-1].copy()
     near_pi[:, :3] *= 1.5
     np.testing.assert_allclose(np.asarray(control.gradients_jax(jnp.asarray(near_pi))),
-                               acap.gradients_from_features(near_pi), atol=2e-6)
+                               acap.gradients_from_features(near_pi), rtol=0, atol=atol(near_pi))
     identity = jnp.asarray(np.tile(baselines.IDENTITY_FEATURE, (4, 1)), jnp.float32)
     grad = jax.grad(lambda f: jnp.sum(control.gradients_jax(f) ** 2 * jnp.arange(3.0)))(identity)
     assert np.isfinite(np.asarray(grad)).all()
@@ -73,7 +80,10 @@ def test_positions_function_matches_the_solver_and_its_gradient(bar, solver):
     direction[:, :3] = 0.0
     eps = 1e-2
     fd = (float(f(q + eps * direction)) - float(f(q - eps * direction))) / (2 * eps)
-    assert np.isclose(np.sum(grad * direction), fd, rtol=2e-3)
+    # f's float32 rounding: a sum of 3 V products with positions each rounded once, over the difference's 2 eps
+    p = np.abs(np.asarray(positions(q), np.float64))
+    rounding = sum_error(3 * bar.n_verts + 1, np.sum(p * np.abs(np.asarray(weights)))) / eps
+    assert abs(np.sum(grad * direction) - fd) <= rounding
     # and in the rotation channels, against a float64 difference of the library's own solve
     d_rot = np.zeros_like(direction)
     d_rot[:, :3] = np.random.default_rng(4).normal(size=(bar.n_verts, 3))

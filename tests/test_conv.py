@@ -8,11 +8,24 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.spatial import Delaunay
+from tolerance import EPS32, sum_error
 
 from meshae import MeshError, conv
 
-# float32 throughout (JAX's default): products of O(1) numbers agree to a few ulps.
-RTOL, ATOL = 2e-6, 2e-6
+# float32 throughout (JAX's default). One entry of Eq. 1 sums 2 d_in weighted channels (the 1-ring mean adding at
+# most max-degree terms) and a bias; its rounding is bounded by sum_error over that many terms of those sizes.
+# The sheet's vertex degrees are at most MAX_DEGREE (asserted below).
+MAX_DEGREE = 12
+
+
+def conv_atol(params, x) -> float:
+    d_in = x.shape[-1]
+    w = sum(float(np.abs(params[k]).max()) for k in ("w_point", "w_neighbour"))
+    return sum_error(2 * d_in + MAX_DEGREE + 1, d_in * w * float(np.abs(x).max()) + float(np.abs(params["b"]).max()))
+
+
+def mean_atol(x) -> float:
+    return sum_error(MAX_DEGREE, float(np.abs(x).max()))
 
 
 def irregular_sheet(n: int = 40, seed: int = 0):
@@ -77,7 +90,7 @@ def sheet():
 def test_the_test_mesh_has_irregular_degrees(sheet):
     faces, n, _ = sheet
     degrees = [len(r) for r in one_rings(faces, n)]
-    assert min(degrees) <= 3 and max(degrees) >= 7
+    assert min(degrees) <= 3 and 7 <= max(degrees) <= MAX_DEGREE
 
 
 @pytest.mark.parametrize("d_in,d_out", [(9, 9), (9, 3), (3, 9)])
@@ -86,23 +99,26 @@ def test_conv_matches_a_plain_loop_over_vertices(sheet, d_in, d_out):
     key = jax.random.PRNGKey(d_in * 10 + d_out)
     params = random_params(key, d_in, d_out)
     x = jax.random.normal(jax.random.fold_in(key, 2), (3, n, d_in))
-    np.testing.assert_allclose(conv.conv(params, op, x), conv_loop(params, faces, x), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(conv.conv(params, op, x), conv_loop(params, faces, x), rtol=0,
+                               atol=conv_atol(params, x))
 
 
 def test_neighbour_mean_and_its_transpose_match_the_dense_operator(sheet):
     faces, n, op = sheet
     m = dense_mean(faces, n)
     x = np.random.default_rng(1).normal(size=(4, n, 5)).astype(np.float32)
-    np.testing.assert_allclose(conv.neighbour_mean(op, x), np.einsum("ij,bjd->bid", m, x), rtol=RTOL, atol=ATOL)
+    atol = mean_atol(x)
+    np.testing.assert_allclose(conv.neighbour_mean(op, x), np.einsum("ij,bjd->bid", m, x), rtol=0, atol=atol)
+    # a column of M sums 1/deg over the column's ring: at most MAX_DEGREE terms of size 1/2 (degree >= 2)
     np.testing.assert_allclose(conv.neighbour_mean_transposed(op, x), np.einsum("ji,bjd->bid", m, x),
-                               rtol=RTOL, atol=ATOL)
+                               rtol=0, atol=atol)
     # unbatched (V, d) input works the same
-    np.testing.assert_allclose(conv.neighbour_mean(op, x[0]), m @ x[0], rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(conv.neighbour_mean(op, x[0]), m @ x[0], rtol=0, atol=atol)
 
 
 def test_mean_of_a_constant_field_is_that_constant(sheet):
     _, n, op = sheet
-    np.testing.assert_allclose(conv.neighbour_mean(op, jnp.full((2, n, 3), 1.7)), 1.7, rtol=1e-6)
+    np.testing.assert_allclose(conv.neighbour_mean(op, jnp.full((2, n, 3), 1.7)), 1.7, rtol=0, atol=mean_atol(1.7))
 
 
 def test_gradients_match_autodiff_of_a_dense_reference(sheet):
@@ -119,8 +135,12 @@ def test_gradients_match_autodiff_of_a_dense_reference(sheet):
 
     ours = jax.grad(lambda p, x: jnp.sum(jnp.tanh(conv.conv(p, op, x)) ** 2), argnums=(0, 1))(params, x)
     ref = jax.grad(loss, argnums=(0, 1))(params, x, lambda x: jnp.einsum("ij,bjd->bid", m, x))
+    # each gradient entry sums over every vertex and shape of both (dense: n columns) products of O(max|p| max|x|)
+    # (d tanh^2 / dy <= 0.77); the forward pass, d in tanh's argument, adds its own conv rounding
+    magnitude = 2 * n * 0.77 * (1 + float(np.abs(x).max())) * sum(float(np.abs(v).max()) for v in params.values())
+    atol = sum_error(2 * n * 4 + 2 * 4 + MAX_DEGREE + 1, magnitude)
     for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(ref)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(a, b, rtol=0, atol=atol)
     # second order (a Hessian-vector product) goes through the custom rule twice
     v = jax.random.normal(jax.random.fold_in(key, 6), x.shape)
     def hvp(mean):
@@ -129,7 +149,9 @@ def test_gradients_match_autodiff_of_a_dense_reference(sheet):
 
     hvp_ours = hvp(lambda x: conv.neighbour_mean(op, x))
     hvp_ref = hvp(lambda x: jnp.einsum("ij,bjd->bid", m, x))
-    np.testing.assert_allclose(hvp_ours, hvp_ref, rtol=1e-4, atol=1e-5)
+    # four passes of a 1-ring mean (forward, backward, and their derivatives), each a sum over a dense row of n
+    np.testing.assert_allclose(hvp_ours, hvp_ref, rtol=0,
+                               atol=sum_error(4 * n, 4 * float(np.abs(x).max() + 1) * float(np.abs(v).max())))
 
 
 def test_gradient_matches_finite_differences(sheet):
@@ -144,7 +166,12 @@ def test_gradient_matches_finite_differences(sheet):
         e = np.zeros_like(x)
         e[idx] = eps
         fd = (float(f(jnp.asarray(x + e, jnp.float32))) - float(f(jnp.asarray(x - e, jnp.float32)))) / (2 * eps)
-        assert abs(fd - g[idx]) < 2e-3 * max(1.0, abs(fd)), (idx, fd, g[idx])
+        # central differences: truncation |f'''| eps^2 / 6 (f''' of a sum of tanh's: <= 2 per unit of the
+        # direction's weight sum, |w| <= W) plus the float32 rounding of f (a sum of 2n tanh values <= 1) / eps
+        W = sum(float(np.abs(params[k]).max()) for k in ("w_point", "w_neighbour"))
+        truncation = 2 * (2 * W) ** 3 * eps ** 2 / 6
+        rounding = sum_error(4 * n, 2 * n) / eps
+        assert abs(fd - g[idx]) <= truncation + rounding, (idx, fd, g[idx])
 
 
 def test_conv_is_equivariant_to_vertex_relabelling(sheet):
@@ -156,7 +183,7 @@ def test_conv_is_equivariant_to_vertex_relabelling(sheet):
     params = random_params(key, 3, 5)
     x = jax.random.normal(key, (2, n, 3))
     np.testing.assert_allclose(conv.conv(params, op_perm, x[:, perm]), conv.conv(params, op, x)[:, perm],
-                               rtol=RTOL, atol=ATOL)
+                               rtol=0, atol=conv_atol(params, x))
 
 
 def test_a_nan_spreads_only_to_the_one_ring(sheet):
@@ -178,8 +205,8 @@ def test_batched_equals_one_shape_at_a_time_and_jit_vmap_work(sheet):
     batched = jax.jit(conv.conv)(params, op, x)
     single = jax.vmap(lambda xi: conv.conv(params, op, xi))(x)
     for s in range(5):
-        np.testing.assert_allclose(batched[s], conv.conv(params, op, x[s]), rtol=RTOL, atol=ATOL)
-    np.testing.assert_allclose(single, batched, rtol=RTOL, atol=ATOL)
+        np.testing.assert_allclose(batched[s], conv.conv(params, op, x[s]), rtol=0, atol=conv_atol(params, x))
+    np.testing.assert_allclose(single, batched, rtol=0, atol=conv_atol(params, x))
 
 
 def linear_part(params):
@@ -196,11 +223,18 @@ def test_adjoint_decoder_is_the_exact_adjoint_of_the_encoder(sheet):
     zero = jnp.zeros(3)
     lhs = jnp.vdot(conv.conv(params, op, x), y)
     rhs = jnp.vdot(x, conv.conv_transposed(params, op, y, zero, adjoint=True))
-    np.testing.assert_allclose(lhs, rhs, rtol=1e-5)
+    # each a sum of 2 n 4 products, whose factors carry a conv's rounding (conv_atol)
+    ct = conv.conv_transposed(params, op, y, zero, adjoint=True)
+    cx = conv.conv(params, op, x)
+    transposed_params = {"w_point": params["w_point"].T, "w_neighbour": params["w_neighbour"].T, "b": zero}
+    bound = (sum_error(2 * n * 4, float(jnp.sum(jnp.abs(cx * y)) + jnp.sum(jnp.abs(x * ct))))
+             + float(jnp.sum(jnp.abs(y))) * conv_atol(params, x)
+             + float(jnp.sum(jnp.abs(x))) * conv_atol(transposed_params, y))
+    assert abs(float(lhs) - float(rhs)) <= bound
     # and it is the transpose JAX derives itself
     (transposed,) = jax.vjp(lambda x: conv.conv(params, op, x), x)[1](y)
     np.testing.assert_allclose(conv.conv_transposed(params, op, y, zero, adjoint=True), transposed,
-                               rtol=1e-5, atol=1e-5)
+                               rtol=0, atol=conv_atol(transposed_params, y))
     # the authors' decoder (same M, transposed weights) is not the adjoint where degrees differ
     authors = conv.conv_transposed(params, op, y, zero)
     assert float(jnp.abs(authors - transposed).max()) > 1e-2
@@ -216,7 +250,8 @@ def test_authors_decoder_is_the_adjoint_on_a_mesh_of_uniform_degree():
     y = jax.random.normal(key, (2, n, 2))
     zero = jnp.zeros(3)
     np.testing.assert_allclose(conv.conv_transposed(params, op, y, zero),
-                               conv.conv_transposed(params, op, y, zero, adjoint=True), rtol=RTOL, atol=ATOL)
+                               conv.conv_transposed(params, op, y, zero, adjoint=True), rtol=0,
+                               atol=conv_atol({k: v.T for k, v in params.items() if k != "b"} | {"b": zero}, y))
 
 
 def test_conv_transposed_matches_a_loop_and_uses_its_own_bias(sheet):
@@ -227,7 +262,7 @@ def test_conv_transposed_matches_a_loop_and_uses_its_own_bias(sheet):
     y = jax.random.normal(key, (2, n, 5))
     tied = {"w_point": params["w_point"].T, "w_neighbour": params["w_neighbour"].T, "b": b_dec}
     np.testing.assert_allclose(conv.conv_transposed(params, op, y, b_dec), conv_loop(tied, faces, y),
-                               rtol=1e-5, atol=1e-5)
+                               rtol=0, atol=conv_atol(tied, y))
 
 
 def test_init_conv_shapes_and_statistics():
@@ -244,11 +279,11 @@ def test_operator_tables_and_sparse_structure(sheet):
     # rebuild M from the table: padded slots have weight 0, rows sum to 1
     rows = np.repeat(np.arange(n), op.index.shape[1])
     m = sp.coo_matrix((np.asarray(op.weight).ravel(), (rows, np.asarray(op.index).ravel())), shape=(n, n)).toarray()
-    np.testing.assert_allclose(m, dense_mean(faces, n), rtol=1e-7)
+    np.testing.assert_allclose(m, dense_mean(faces, n), rtol=EPS32)      # 1/deg, rounded once to float32
     mt = sp.coo_matrix((np.asarray(op.weight_t).ravel(), (rows, np.asarray(op.index_t).ravel())),
                        shape=(n, n)).toarray()
-    np.testing.assert_allclose(mt, m.T, rtol=1e-7)
-    np.testing.assert_allclose(m.sum(axis=1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(mt, m.T, rtol=0)
+    np.testing.assert_allclose(m.sum(axis=1), 1.0, rtol=0, atol=sum_error(MAX_DEGREE, 1.0))
 
 
 def test_bad_input_is_a_mesh_error(sheet):
