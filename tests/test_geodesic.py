@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import Delaunay
+from tolerance import EPS32
 
 from meshae import MeshError, geodesic
 
@@ -98,14 +99,15 @@ def test_invariant_to_vertex_relabelling(small_sphere):
     perm = np.random.default_rng(0).permutation(len(verts))      # new vertex k is old perm[k]
     inverse = np.argsort(perm)
     d_perm = geodesic.distances(verts[perm], inverse[faces])
-    np.testing.assert_allclose(d_perm, d[np.ix_(perm, perm)], atol=2e-6)
+    # float64 solves rounded once to float32 (D <= 1): each entry within eps / 2 of its float64 value
+    np.testing.assert_allclose(d_perm, d[np.ix_(perm, perm)], rtol=0, atol=2 * EPS32)
 
 
 def test_invariant_to_rigid_motion_and_scale(small_sphere):
     verts, faces, d = small_sphere
     q, _ = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))
     moved = 3.7 * verts @ q.T + np.array([5.0, -2.0, 1.0])
-    np.testing.assert_allclose(geodesic.distances(moved, faces), d, atol=2e-6)
+    np.testing.assert_allclose(geodesic.distances(moved, faces), d, rtol=0, atol=2 * EPS32)
 
 
 def test_components_are_infinitely_apart():
@@ -123,7 +125,7 @@ def test_components_are_infinitely_apart():
     alone_a = geodesic.distances(va, fa)
     alone_b = geodesic.distances(vb, fb)
     scale_b = 2.0 * geodesic.from_sources(vb, fb, np.arange(len(vb))).max()
-    np.testing.assert_allclose(d[np.ix_(b, b)], alone_b, atol=2e-6)
+    np.testing.assert_allclose(d[np.ix_(b, b)], alone_b, rtol=0, atol=2 * EPS32)
     np.testing.assert_allclose(d[np.ix_(a, a)] * scale_b,
                                alone_a * geodesic.from_sources(va, fa, np.arange(len(va))).max(), rtol=2e-3)
     assert np.isinf(geodesic.from_sources(verts, faces, [0])[0, b]).all()

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerance import EPS32, sum_error
 
 from meshae import MeshError, sparsity
 
@@ -43,8 +44,9 @@ def omega_loop(c, lam):
 def test_support_weights_piecewise_values():
     d = np.array([0.0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1.0, np.inf])
     expect = np.array([0, 0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1])
-    np.testing.assert_allclose(sparsity.support_weights(d), expect, atol=1e-6)
-    np.testing.assert_allclose(sparsity.support_weights(d, d_min=0.1, d_max=0.5)[3], 0.375, atol=1e-6)
+    # float32: (d - d_min) / (d_max - d_min), three roundings of numbers <= 1
+    np.testing.assert_allclose(sparsity.support_weights(d), expect, rtol=0, atol=3 * EPS32)
+    np.testing.assert_allclose(sparsity.support_weights(d, d_min=0.1, d_max=0.5)[3], 0.375, rtol=0, atol=3 * EPS32)
     assert not np.isnan(np.asarray(sparsity.support_weights(np.full((3, 3), np.inf)))).any()
     with pytest.raises(ValueError):
         sparsity.support_weights(d, d_min=0.4, d_max=0.2)
@@ -65,15 +67,16 @@ def test_centres_match_numpy_argmax_of_vertex_blocks():
 def test_component_norms_match_numpy():
     c = toy_c(zero_blocks=[(0, 0)])
     np.testing.assert_allclose(sparsity.component_norms(jnp.asarray(c), V),
-                               np.linalg.norm(c.reshape(K, V, MU), axis=2), rtol=1e-6)
+                               np.linalg.norm(c.reshape(K, V, MU), axis=2), rtol=sum_error(MU + 1, 1.0))
 
 
 def test_omega_matches_a_brute_force_loop():
     lam = toy_lambda()
     for seed in range(3):
         c = toy_c(seed)
+        # non-negative terms: V norms of MU squares each, weighted and summed, then K of those averaged
         np.testing.assert_allclose(float(sparsity.omega(jnp.asarray(c), jnp.asarray(lam))), omega_loop(c, lam),
-                                   rtol=1e-5)
+                                   rtol=sum_error(V + MU + K + 2, 1.0))
 
 
 def test_omega_by_hand():
@@ -126,14 +129,15 @@ def test_no_gradient_through_the_centre():
     g_full = jax.grad(lambda c: sparsity.omega(c, lam))(c)
     cent = sparsity.centres(c, V, MU)
     fixed = jax.grad(lambda c: jnp.mean(jnp.sum(lam[cent] * sparsity.component_norms(c, V), axis=1)))(c)
-    np.testing.assert_allclose(g_full, fixed, rtol=1e-6)
+    # the same few operations per entry (lam c / ||c||, the norm over MU channels) in two programs
+    np.testing.assert_allclose(g_full, fixed, rtol=sum_error(MU + 3, 1.0))
 
 
 def test_support_share_by_hand_and_against_a_loop():
     """Two vertices inside the support (Lambda < 1), one outside: the share of the squared norm inside."""
     lam = np.array([[0.0, 0.5, 1.0], [0.5, 0.0, 1.0], [1.0, 1.0, 0.0]])
     c = jnp.array([[3.0, 1.0, 2.0], [0.0, 0.0, 0.0], [0.0, 1.0, 4.0]])    # mu = 1; centres 0, (0), 2
-    np.testing.assert_allclose(sparsity.support_share(c, lam), [10 / 14, 0.0, 16 / 17], rtol=1e-6)
+    np.testing.assert_allclose(sparsity.support_share(c, lam), [10 / 14, 0.0, 16 / 17], rtol=sum_error(2 * 3 + 1, 1.0))
     lam = toy_lambda()
     for seed in range(3):
         c = toy_c(seed, zero_blocks=[(1, 2)])
@@ -142,7 +146,9 @@ def test_support_share_by_hand_and_against_a_loop():
             sq = [float(np.sum(c[k, i * MU:(i + 1) * MU] ** 2)) for i in range(V)]
             centre = int(np.argmax(sq))
             expect.append(sum(s for i, s in enumerate(sq) if lam[i, centre] < 1) / sum(sq))
-        np.testing.assert_allclose(sparsity.support_share(jnp.asarray(c), lam), expect, rtol=1e-6)
+        # a ratio of two sums of at most V MU non-negative squares
+        np.testing.assert_allclose(sparsity.support_share(jnp.asarray(c), lam), expect,
+                                   rtol=sum_error(2 * V * MU + 1, 1.0))
     with pytest.raises(MeshError):
         sparsity.support_share(jnp.asarray(toy_c()), lam[:-1])
 
