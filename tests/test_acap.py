@@ -423,8 +423,9 @@ def test_feature_scaler_range_inverse_and_npz_roundtrip(tmp_path):
     feats = np.concatenate([rng.uniform(-4, 7, (5, 20, 3)), rng.uniform(0.5, 1.8, (5, 20, 6))], -1)
     sc = acap.FeatureScaler().fit(feats)
     x = sc.transform(feats)
-    assert np.isclose(x[..., :3].min(), -0.95, atol=1e-6) and np.isclose(x[..., :3].max(), 0.95, atol=1e-6)
-    assert np.isclose(x[..., 3:].min(), -0.95, atol=1e-5) and np.isclose(x[..., 3:].max(), 0.95, atol=1e-5)
+    # a float64 affine map: the data's extremes land on -0.95 and 0.95 up to a few rounding errors
+    assert np.isclose(x[..., :3].min(), -0.95, atol=1e-12) and np.isclose(x[..., :3].max(), 0.95, atol=1e-12)
+    assert np.isclose(x[..., 3:].min(), -0.95, atol=1e-12) and np.isclose(x[..., 3:].max(), 0.95, atol=1e-12)
     assert np.abs(x).max() < 0.95
     np.testing.assert_allclose(sc.inverse_transform(x), feats, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(sc.r_min, feats[..., :3].min() - 1e-6)

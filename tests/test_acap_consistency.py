@@ -248,7 +248,7 @@ def test_rotations_by_pi_are_consistent():
     assert np.isfinite(r).all()
     np.testing.assert_allclose(r[:, :2], 0.0, atol=1e-12)
     assert (r[:, 2] * r[0, 2] > 0).all()  # one sign for all: the field points one way
-    np.testing.assert_allclose(np.abs(r[:, 2]), np.pi, atol=1.1e-3)
+    np.testing.assert_allclose(np.abs(r[:, 2]), np.pi, atol=1e-3 + 1e-12)     # the angles are pi - eps, eps < 1e-3
     np.testing.assert_allclose(acap.rotation_exp(r), R, atol=1e-12)
 
 

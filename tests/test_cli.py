@@ -425,7 +425,8 @@ def test_reconstruct_writes_each_input_under_its_name(fitted, data_dir, bar, tmp
     expected = model.reconstruct(bar.frames[3])[0]
     expected += bar.frames[3].mean(axis=0) - expected.mean(axis=0)
     got = io.load_sequence(out / "frame_0003.obj").frames[0]
-    # float32 network: a batch of 11 and a batch of 1 differ by ~1e-8 here (the bar is ~1 unit long)
+    # the float32 network's results depend in their last bits on the batch (11 shapes against 1): 1e-6 is ten
+    # float32 units of the bar's size (about 1), through one float64 solve
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
 
 
