@@ -1,12 +1,10 @@
 """Why the autoencoder does not beat PCA on ACAP features: the gap taken apart on a body with many poses.
 
 Run: ``.venv/bin/python benchmarks/quality_gap.py [--n-verts 800] [--n-frames 200] [--components 50]
-[--steps 2000] [--rows all|range|layers]`` (about 6 minutes for the range rows, 9 for the layer rows, on the
-2-core machine).
+[--steps 2000] [--rows all|range|layers]`` (minutes per group of rows on a 2-core machine).
 
-Not a speed benchmark: a measurement that notebook 06 (section 6) and issue 4's notes quote. data_gen's
-articulated body, every second pose for training (the paper's regime: 100 training poses, K = 50), held-out
-E_rms of the notes (section 4). Every row is ``meshae.fit`` from the PCA start (``init="pca"``) unless stated,
+Not a speed benchmark: a measurement of where the gap comes from. data_gen's articulated body, every second pose
+for training (the paper's regime: 100 training poses, K = 50), held-out E_rms (:func:`meshae.metrics.e_rms`). Every row is ``meshae.fit`` from the PCA start (``init="pca"``) unless stated,
 and changes one thing at a time: the feature scaler's limit (the authors' 0.95, where the decoder's tanh
 squashes the linear solution, or 0.2, where tanh is nearly linear), the learning rate, and the regularisers'
 weights (lambda1 = lambda2). The limit is not an option of ``meshae.fit`` on purpose (it helps only together

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerance import EPS32, MAX_DEGREE, sum_error
 
 import data_gen
 from meshae import acap, conv, geodesic, network
@@ -50,6 +51,35 @@ def bar():
     return data_gen.twisting_bar(n_verts=150, n_frames=8)
 
 
+def network_atol(params, Z):
+    """Bounds (encoder's Z, decoder's X_hat from codes Z) on the float32 rounding of Eqs. 1-3, scaled inputs
+    (|X| <= 1): each layer's entry sums 2 MU weighted channels, a 1-ring mean (at most MAX_DEGREE terms) and a
+    bias (:func:`sum_error`), on top of its input's error times the layer's weight sum; tanh' <= 1 carries both
+    through an activation. Z sums 9 V products of C with the last layer's output; the decoder's first
+    pre-activation sums K products z_k C_k."""
+    mu, terms = network.MU, 2 * network.MU + MAX_DEGREE + 1
+    layers = params["conv"]
+    C = np.abs(np.asarray(params["C"], np.float64))
+
+    def weight(layer):
+        return mu * float(np.abs(layer["w_point"]).max() + np.abs(layer["w_neighbour"]).max())
+
+    err, size = 0.0, 1.0
+    for depth, layer in enumerate(layers):
+        out = weight(layer) * size + float(np.abs(layer["b"]).max())
+        err = weight(layer) * err + sum_error(terms, out)
+        size = out if (len(layers) >= 2 and depth == len(layers) - 1) else 1.0
+    rows = C.sum(axis=1).max()
+    z_atol = sum_error(C.shape[1], rows * size) + rows * err
+    pre = (np.abs(np.asarray(Z, np.float64)) @ C).max()
+    err = sum_error(C.shape[0] + 1, pre)        # + 1: the codes' own rounding to float32
+    for layer, b in reversed(list(zip(layers, params["dec_b"]))):
+        out = weight(layer) * pre + float(np.abs(b).max())
+        err = weight(layer) * err + sum_error(terms, out)
+        pre = 1.0
+    return z_atol, err
+
+
 @pytest.mark.parametrize("layers", [1, 2])
 def test_network_matches_dense_reference(bar, layers):
     X = scaled_features(bar)
@@ -59,8 +89,10 @@ def test_network_matches_dense_reference(bar, layers):
     op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
     Z_ref, X_ref = reference_network(params, dense_mean(bar.faces, bar.n_verts), X)
     Z = network.encode_scaled(params, op, X)
-    np.testing.assert_allclose(Z, Z_ref, rtol=2e-5, atol=2e-5 * np.abs(Z_ref).max())
-    np.testing.assert_allclose(network.decode_scaled(params, op, jnp.asarray(Z_ref, jnp.float32)), X_ref, atol=2e-5)
+    z_atol, x_atol = network_atol(params, Z_ref)
+    np.testing.assert_allclose(Z, Z_ref, rtol=0, atol=z_atol)
+    np.testing.assert_allclose(network.decode_scaled(params, op, jnp.asarray(Z_ref, jnp.float32)), X_ref, rtol=0,
+                               atol=x_atol)
 
 
 @pytest.mark.parametrize("layers", [1, 3])
@@ -74,8 +106,14 @@ def test_training_order_gives_the_same_loss_and_gradient(bar, layers):
     XX = network.stacked_input(op, X)
     plain = network.loss_terms(params, op, lam, X, theta=0.5)
     fast = network.training_terms(params, op, lam, X, XX, theta=0.5)
-    for k in network.LOSS_TERMS:
-        np.testing.assert_allclose(float(fast[k]), float(plain[k]), rtol=2e-5)
+    # the two orders round differently: the squared errors are a sum of m = B V 9 non-negative terms (each order
+    # within m eps of the exact sum), Omega is computed alike in both, the hinge is 1-Lipschitz in Z
+    m = X.size
+    z_atol = network_atol(params, network.encode_scaled(params, op, X))[0]
+    for k in ("reconstruction", "total"):
+        np.testing.assert_allclose(float(fast[k]), float(plain[k]), rtol=2 * m * EPS32, atol=2 * z_atol)
+    np.testing.assert_allclose(float(fast["omega"]), float(plain["omega"]), rtol=0, atol=0)
+    np.testing.assert_allclose(float(fast["z_penalty"]), float(plain["z_penalty"]), rtol=0, atol=2 * z_atol)
     g_plain = jax.grad(lambda p: network.loss_terms(p, op, lam, X, theta=0.5)["total"])(params)
     g_fast = jax.grad(lambda p: network.training_terms(p, op, lam, X, XX, theta=0.5)["total"])(params)
     for a, b in zip(jax.tree_util.tree_leaves(g_fast), jax.tree_util.tree_leaves(g_plain)):
@@ -102,7 +140,9 @@ def test_pca_init_is_the_linear_solution(bar):
     assert np.abs(X_hat.reshape(n, -1) - np.tanh(A)).max() > 10 * bound     # K = 3 < N: the projection bites
     # more components than shapes: the first N rows are the basis (over a), the rest drawn like init_params
     many = np.asarray(network.init_params_pca(jax.random.PRNGKey(0), X, n + 4, std=0.02)["C"], np.float64)
-    np.testing.assert_allclose(many[:n] @ many[:n].T, np.eye(n) / a ** 2, atol=1e-3)
+    # float32 rows of norm 1 / a: each product sums 9 V terms of at most 1 / a^2 in all (Cauchy-Schwarz)
+    np.testing.assert_allclose(many[:n] @ many[:n].T, np.eye(n) / a ** 2, rtol=0,
+                               atol=sum_error(many.shape[1], 1 / a ** 2))
     assert 0.01 < many[n:].std() < 0.03
 
 

@@ -16,7 +16,7 @@ TRIANGLE = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, np.sqrt(3) / 2, 0.0
 
 
 def e_rms(truth, approx):
-    """1000 ||A - A'||_F / sqrt(3 N V) after removing each shape's translation (implementation notes, 4)."""
+    """1000 ||A - A'||_F / sqrt(3 N V) after removing each shape's translation (docs/authors-code.md, "Evaluation")."""
     a = truth - truth.mean(axis=1, keepdims=True)
     b = approx - approx.mean(axis=1, keepdims=True)
     return 1000.0 * np.linalg.norm(a - b) / np.sqrt(a.size)

@@ -4,8 +4,8 @@
 The animation's displacements from a rest shape, X (N frames, V vertices, 3), are factored as X ~ W C with
 weights W (N, K) and components C (K, V, 3) that are sparse and localized: each C_k is pushed to zero away
 from a centre vertex by a geodesically growing group-l1 penalty. The steps follow the authors' reference code
-(github.com/tneumann/splocs, ``splocs.py``; implementation notes, section 5); where this module departs from it,
-the docstring of :func:`splocs` says so and why.
+(github.com/tneumann/splocs, ``splocs.py``; its settings in ``docs/authors-code.md``, "SPLOCS baseline"); where
+this module departs from it, the docstring of :func:`splocs` says so and why.
 
 Objective (in the scaled units of the data, see :func:`splocs`)::
 

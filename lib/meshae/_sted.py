@@ -5,7 +5,7 @@ Tan et al. report STED next to E_rms (Sec. 6, Table 1, Fig. 3): E_rms counts how
 much the local shape (edge lengths) and the motion (vertex speeds) are distorted, which is what a viewer
 notices; a rigid motion of the whole shape costs E_rms a lot and STED nothing.
 
-No public implementation was found (implementation notes, section 4); this one follows the paper's
+No public implementation was found (``docs/authors-code.md``, "Evaluation"); this one follows the paper's
 definition as recalled, with every parameter documented in :func:`sted`. What is certain: the spatial part is
 a local, edge-length weighted standard deviation of relative edge-length differences over a topological
 neighbourhood; the temporal part compares "temporal edges" joining a vertex to itself in the next frame;

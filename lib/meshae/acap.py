@@ -228,8 +228,8 @@ def rhs_operator(geom: RestGeometry) -> sp.csr_matrix:
 class ReconstructionSolver:
     """Positions from ACAP features on one rest mesh, with the Laplacian factored once.
 
-    ``solver = reconstruction_solver(rest, faces)``, then ``solver(features) -> (N, V, 3)``. The system (notes,
-    Section 3) is ``L p' = b`` with L the weighted graph Laplacian of the rest mesh (:func:`laplacian` of the
+    ``solver = reconstruction_solver(rest, faces)``, then ``solver(features) -> (N, V, 3)``. The system (Gao et
+    al. 2017) is ``L p' = b`` with L the weighted graph Laplacian of the rest mesh (:func:`laplacian` of the
     same c_ij as the features) and ``b = reconstruction_rhs``. L is singular by one translation per connected
     component: one vertex per component is pinned, the reduced (positive definite) matrix is factored once
     with SuperLU, every frame's three coordinates are solved against that factor in one call, and each

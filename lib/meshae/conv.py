@@ -6,7 +6,7 @@ For vertex i with 1-ring n_i1, ..., n_iD_i (D_i its degree)::
 
 The neighbour term is the product ``M x`` with the row-normalised adjacency
 ``M = D^-1 A`` (the 1-ring mean). How that product is computed decides the
-training speed on a CPU (implementation notes, section 6): a gather over a
+training speed on a CPU (``docs/authors-code.md``, departures): a gather over a
 padded (V, max_degree) table, as the authors wrote it, differentiates into a
 scatter-add that costs ~10x the fully connected layer z = C f. Here M is
 stored as a padded row table ("ELL" format: for each row its column indices
@@ -172,7 +172,7 @@ def init_conv(key, d_in: int, d_out: int, std: float = 0.02) -> dict:
     """Parameters of one Eq. 1 layer, as the authors initialised them.
 
     Returns ``{"w_point": (d_out, d_in), "w_neighbour": (d_out, d_in), "b": (d_out,)}``,
-    float32: weights drawn from N(0, std^2) (std = 0.02, implementation notes section 2),
+    float32: weights drawn from N(0, std^2) (std = 0.02, the authors' initialisation),
     bias zero (the authors' ``edge_bias`` starts at 0).
     """
     k_point, k_neighbour = jax.random.split(key)

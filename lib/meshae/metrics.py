@@ -1,4 +1,4 @@
-"""Error measures between shapes (implementation notes, section 4).
+"""Error measures between shapes (``docs/authors-code.md``, "Evaluation").
 
 :func:`e_rms` is the paper's E_rms; :func:`sted` is STED (Vasa and Skala 2011), implemented in
 ``meshae._sted`` with its parameters documented there.

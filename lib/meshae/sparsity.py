@@ -70,7 +70,7 @@ def centres(C, n_verts: int, mu: int):
 
     C: (K, mu V). No gradient flows through the argmax (``stop_gradient``): the centre
     is a discrete choice, recomputed from the current C at every training step as the
-    authors did (implementation notes, section 2).
+    authors' code does (``docs/authors-code.md``, "Loss").
     """
     split = _split(jax.lax.stop_gradient(C), n_verts)
     if split.shape[2] != mu:
