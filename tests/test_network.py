@@ -11,6 +11,7 @@ from tolerance import EPS32, MAX_DEGREE, sum_error
 
 import data_gen
 from meshae import acap, conv, geodesic, network
+from meshae.course.selfcheck import network_tolerance
 
 
 def dense_mean(faces, n_verts):
@@ -52,32 +53,8 @@ def bar():
 
 
 def network_atol(params, Z):
-    """Bounds (encoder's Z, decoder's X_hat from codes Z) on the float32 rounding of Eqs. 1-3, scaled inputs
-    (|X| <= 1): each layer's entry sums 2 MU weighted channels, a 1-ring mean (at most MAX_DEGREE terms) and a
-    bias (:func:`sum_error`), on top of its input's error times the layer's weight sum; tanh' <= 1 carries both
-    through an activation. Z sums 9 V products of C with the last layer's output; the decoder's first
-    pre-activation sums K products z_k C_k."""
-    mu, terms = network.MU, 2 * network.MU + MAX_DEGREE + 1
-    layers = params["conv"]
-    C = np.abs(np.asarray(params["C"], np.float64))
-
-    def weight(layer):
-        return mu * float(np.abs(layer["w_point"]).max() + np.abs(layer["w_neighbour"]).max())
-
-    err, size = 0.0, 1.0
-    for depth, layer in enumerate(layers):
-        out = weight(layer) * size + float(np.abs(layer["b"]).max())
-        err = weight(layer) * err + sum_error(terms, out)
-        size = out if (len(layers) >= 2 and depth == len(layers) - 1) else 1.0
-    rows = C.sum(axis=1).max()
-    z_atol = sum_error(C.shape[1], rows * size) + rows * err
-    pre = (np.abs(np.asarray(Z, np.float64)) @ C).max()
-    err = sum_error(C.shape[0] + 1, pre)        # + 1: the codes' own rounding to float32
-    for layer, b in reversed(list(zip(layers, params["dec_b"]))):
-        out = weight(layer) * pre + float(np.abs(b).max())
-        err = weight(layer) * err + sum_error(terms, out)
-        pre = 1.0
-    return z_atol, err
+    """:func:`meshae.course.selfcheck.network_tolerance` on the test bar (degrees at most MAX_DEGREE)."""
+    return network_tolerance(params, Z, MAX_DEGREE)
 
 
 @pytest.mark.parametrize("layers", [1, 2])

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .errors import MeshError
 
@@ -71,11 +72,29 @@ def centres(C, n_verts: int, mu: int):
     C: (K, mu V). No gradient flows through the argmax (``stop_gradient``): the centre
     is a discrete choice, recomputed from the current C at every training step as the
     authors' code does (``docs/authors-code.md``, "Loss").
+
+    Why on the host, in float64: Omega jumps where two vertices tie for a component's
+    largest norm, and training drives components towards such ties. A float32 sum of
+    squares rounds differently in every compiled program (fusion, fused multiply-adds,
+    the instruction set), so the training step and a later evaluation of the same C
+    could pick different centres and disagree on Eq. 8 by far more than rounding.
+    :func:`_argmax_squared_norms` gives every program the same centres.
     """
     split = _split(jax.lax.stop_gradient(C), n_verts)
     if split.shape[2] != mu:
         raise MeshError(f"C has shape {jnp.shape(C)}: that is mu = {split.shape[2]} for V = {n_verts}, not {mu}")
-    return jnp.argmax(jnp.sum(split * split, axis=-1), axis=1).astype(jnp.int32)
+    shape = jax.ShapeDtypeStruct(split.shape[:1], jnp.int32)
+    return jax.pure_callback(_argmax_squared_norms, shape, split, vmap_method="sequential")
+
+
+def _argmax_squared_norms(split) -> np.ndarray:
+    """argmax_i sum_c C_k^i[c]^2 for (K, V, mu) float32 C: each square exact in float64, summed channel by
+    channel in a fixed order (elementwise IEEE operations, so bitwise the same on every machine)."""
+    x = np.asarray(split, np.float64)
+    sq = x[..., 0] * x[..., 0]
+    for c in range(1, x.shape[-1]):
+        sq = sq + x[..., c] * x[..., c]
+    return np.argmax(sq, axis=1).astype(np.int32)
 
 
 def _norms_and_centre_weights(C, lam):

@@ -133,13 +133,13 @@ def make_step(optimizer, hyper: dict):
 def make_lbfgs_step(optimizer, hyper: dict):
     """One L-BFGS iteration: the same signature and ``terms`` as :func:`make_step`'s step.
 
-    ``optimizer`` is ``optax.lbfgs()`` (zoom line search). When the line search finds no decrease, optax still
-    moves to the last step size it tried, where Eq. 8 can be higher (what float rounding decides, so it differs
-    between instruction sets). Such an iterate is refused: the parameters stay, the memory restarts (the next
-    iteration is a gradient step with a fresh line search). The acceptance compares Eq. 8 as the logged terms
-    compute it, at the current parameters and at the candidate, so the logged ``total`` never rises and the
-    parameters returned after the last step have a loss at most the last logged one, by construction. The
-    candidate's terms are the next iteration's logged terms: one forward pass per iteration besides the search.
+    ``optimizer`` is ``optax.lbfgs()`` (zoom line search). The value and gradient at the current parameters
+    come from the line search of the previous iteration (``optax.value_and_grad_from_state``), so an
+    iteration costs the line search's evaluations plus one forward pass for the logged loss terms. When the line
+    search finds no decrease, optax still moves to the last step size it tried, where Eq. 8 can be higher (float
+    rounding decides when, so it differs between instruction sets): the logged loss then rises for a step and
+    the search goes on from there. ``step.terms`` is that forward pass, which :func:`fit` also uses to refuse such
+    a step when it is the last one.
     """
     frozen = tuple(sorted(hyper.items()))
 
@@ -152,17 +152,11 @@ def make_lbfgs_step(optimizer, hyper: dict):
         return optax.apply_updates(params, updates), opt_state
 
     terms = jax.jit(lambda params, op, lam, X, XX: _total(params, op, lam, X, XX, frozen)[1])
-    restart = jax.jit(optimizer.init)
-    carried = [None, None]      # the last accepted parameters and their terms
 
     def step(params, opt_state, op, lam, X, XX):
-        before = carried[1] if carried[0] is params else terms(params, op, lam, X, XX)
-        candidate, state = update(params, opt_state, op, lam, X, XX)
-        after = terms(candidate, op, lam, X, XX)
-        if not after["total"] <= before["total"]:          # no decrease (or not finite): keep the iterate
-            candidate, state, after = params, restart(params), before
-        carried[:] = candidate, after
-        return candidate, state, before
+        before = terms(params, op, lam, X, XX)
+        params, opt_state = update(params, opt_state, op, lam, X, XX)
+        return params, opt_state, before
 
     step.update, step.terms, step.hyper = update, terms, frozen
     return step
@@ -411,7 +405,7 @@ def _train(problem: TrainingData, settings: TrainSettings, step_fn, state, histo
             for k in LOSS_TERMS:
                 history[k][s] = float(values[k])
             _check_finite_loss(values, s + 1, settings)
-            params, done = new_params, s + 1
+            previous, params, done = params, new_params, s + 1
             bar.update(1)
             if s % 10 == 9 or done == settings.steps:
                 bar.set_postfix({k: f"{values[k]:.4g}" for k in LOSS_TERMS}, refresh=False)
@@ -425,10 +419,21 @@ def _train(problem: TrainingData, settings: TrainSettings, step_fn, state, histo
         raise
     finally:
         bar.close()
+    if hasattr(step_fn, "terms") and done > start:
+        params = _last_accepted(step_fn, problem, settings, previous, params, history)
     if "compile" not in timings:  # fewer than two steps ran
         timings["compile"], tick = time.perf_counter() - tick, time.perf_counter()
     timings["training"] = time.perf_counter() - tick
     return params
+
+
+def _last_accepted(step_fn, problem: TrainingData, settings: TrainSettings, previous, params, history: dict):
+    """The parameters after the last L-BFGS step, or before it if its line search failed and Eq. 8 rose (the
+    terms computed as the history's own, so the returned parameters' loss is at most the last logged one, by
+    construction)."""
+    X, XX = problem.batch(settings, settings.steps - 1)
+    final = float(step_fn.terms(params, problem.op, problem.lam, X, XX)["total"])
+    return params if final <= history["total"][settings.steps - 1] else previous
 
 
 def _model(problem: TrainingData, settings: TrainSettings, params: dict, history: dict, timings: dict) -> Model:

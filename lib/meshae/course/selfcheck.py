@@ -43,3 +43,49 @@ def _compare(ours, theirs, rtol, atol, where):
         a, b = np.asarray(ours), np.asarray(theirs)
         assert a.shape == b.shape, f"{where}: shape {a.shape} differs from the library's {b.shape}"
         np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=f"{where} differs from the library")
+
+
+#: float32's machine epsilon: the library computes in float32 (JAX's default), a notebook in float64.
+EPS32 = float(np.finfo(np.float32).eps)
+
+
+def sum_tolerance(n: int, size: float) -> float:
+    """How far a float32 sum of ``n`` terms whose sizes add up to ``size`` can be from the exact sum, in any
+    order and with or without fused multiply-adds: n eps size (Higham, *Accuracy and Stability of Numerical
+    Algorithms*, Sec. 4.2). Two such evaluations differ by at most twice it."""
+    return float(n * EPS32 * size)
+
+
+def network_tolerance(params: dict, Z, max_degree: int, dZ: float = 0.0) -> tuple[float, float]:
+    """Bounds (for the codes Z of an encode, for the features X_hat of a decode of ``Z`` (N, K)) on the float32
+    rounding of Eqs. 1-3 with scaled inputs (|X| <= 1), on a mesh whose vertex degrees are at most
+    ``max_degree``.
+
+    Each layer's output sums 2 mu weighted channels, a 1-ring mean and a bias (:func:`sum_tolerance`), on top of
+    its input's error times the layer's weight sum; tanh' <= 1 carries both through an activation. Z sums 9 V
+    products of C with the last layer's output; the decoder's first pre-activation sums K products z_k C_k (and
+    the codes' own rounding to float32), and, when the codes themselves are off by at most ``dZ`` (an encode's
+    rounding), moves by dZ times a column sum of |C| more.
+    """
+    mu = 9
+    terms = 2 * mu + max_degree + 1
+    layers = params["conv"]
+    C = np.abs(np.asarray(params["C"], np.float64))
+
+    def weight(layer):
+        return mu * float(np.abs(layer["w_point"]).max() + np.abs(layer["w_neighbour"]).max())
+
+    err, size = 0.0, 1.0
+    for depth, layer in enumerate(layers):
+        out = weight(layer) * size + float(np.abs(layer["b"]).max())
+        err = weight(layer) * err + sum_tolerance(terms, out)
+        size = out if (len(layers) >= 2 and depth == len(layers) - 1) else 1.0
+    rows = C.sum(axis=1).max()
+    z_tol = sum_tolerance(C.shape[1], rows * size) + rows * err
+    pre = float((np.abs(np.asarray(Z, np.float64)) @ C).max())
+    err = sum_tolerance(C.shape[0] + 1, pre) + dZ * C.sum(axis=0).max()
+    for layer, b in reversed(list(zip(layers, params["dec_b"]))):
+        out = weight(layer) * pre + float(np.abs(b).max())
+        err = weight(layer) * err + sum_tolerance(terms, out)
+        pre = 1.0
+    return z_tol, err
