@@ -1,5 +1,5 @@
 # meshae: two commands on a fresh machine with Python >= 3.11.
-#   make run    execute every notebook in order (full sizes), executed copies + HTML in build/
+#   make run    execute every notebook in order (full sizes), outputs written back into notebooks/
 #   make test   ruff, the unit tests and every notebook (pytest --nbmake) in fast mode
 # Both create .venv and install the project into it the first time.
 
@@ -57,19 +57,11 @@ unit: install
 notebooks: install
 	MESHAE_FAST=1 $(PY) -m pytest notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600
 
-# ipykernel >= 7.3 warns at every start of a kernel over plain TCP; its kernelspec declares CurveZMQ, so where
-# pyzmq has it (PyPI's wheels do) "auto" encrypts the channels and each notebook prints one line, not three.
+# Execute every notebook in order at full size and write it back with its outputs, so that a reader sees every
+# figure without running anything (each output stamped with its cell's source; tests/test_repository.py fails on a
+# stale one). `make run NOTEBOOKS=notebooks/06_training.ipynb` re-runs one.
 run: install
-	@mkdir -p $(BUILD)
-	@set -e; enc=$$($(PY) -c 'import zmq; print("--KernelManager.transport_encryption=auto" if zmq.has("curve") else "")'); \
-	for nb in $(NOTEBOOKS); do \
-	  echo "executing $$nb"; \
-	  $(PY) -m jupyter nbconvert --to notebook --execute --log-level=WARN $$enc \
-	    --ExecutePreprocessor.kernel_name=$(KERNEL) --ExecutePreprocessor.timeout=1800 \
-	    --output-dir $(BUILD) "$$nb"; \
-	  $(PY) -m jupyter nbconvert --to html --log-level=ERROR --output-dir $(BUILD) "$(BUILD)/$$(basename $$nb)"; \
-	done
-	@echo "executed notebooks and HTML copies are in $(abspath $(BUILD))/"
+	$(PY) -m meshae.course.outputs run $(NOTEBOOKS)
 
 # Student notebooks from notebooks/ into assignments/, by nbgrader generate_assignment (solution regions blanked,
 # outputs cleared, graded cells locked).
