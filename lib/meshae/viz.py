@@ -6,6 +6,11 @@ shows inline in Jupyter (``_repr_png_``). ``interactive=True`` asks for a rotata
 view inside a live notebook kernel where pyvista's Jupyter backend (trame) is
 installed, and otherwise falls back to the static picture with one warning.
 
+The camera follows the mesh itself by default (``view="auto"``, :func:`view_axes`): its
+principal axes, longest up and facing its widest side, whichever coordinate axis the mesh
+was modelled with up; ``view`` overrides it with an up axis or a fixed view. Every picture
+is framed so that the mesh fills it.
+
 Nothing here changes pyvista's global theme: each plotter gets its own theme.
 The numerical modules of meshae never import this one.
 
@@ -30,6 +35,28 @@ SURFACE_COLOR = "#a7bcd6"
 
 #: Aliases for ``view`` besides pyvista's ``"xy"``, ``"xz"``, ``"yz"``, ``"yx"``, ``"zx"``, ``"zy"``, ``"iso"``.
 VIEW_ALIASES = {"front": "xy", "back": "yx", "top": "xz", "bottom": "zx", "side": "yz", "right": "yz", "left": "zy"}
+
+#: pyvista's named views as (screen right, screen up): "xy" is x to the right, y up, seen from +z.
+_NAMED_VIEWS = {"xy": ((1, 0, 0), (0, 1, 0)), "yx": ((0, 1, 0), (1, 0, 0)), "xz": ((1, 0, 0), (0, 0, 1)),
+                "zx": ((0, 0, 1), (1, 0, 0)), "yz": ((0, 1, 0), (0, 0, 1)), "zy": ((0, 0, 1), (0, 1, 0)),
+                "iso": ((-1, 1, 0), (-1, -1, 2))}
+
+#: ``view`` strings that fix the up axis and leave the rest to the mesh, e.g. ``"+y"`` for a y-up scan.
+UP_AXES = {f"{sign}{name}": float(f"{sign}1") * np.eye(3)[k] + 0.0 for k, name in enumerate("xyz") for sign in "+-"}
+
+#: Principal axes whose spreads (standard deviations) differ by less than this fraction count as tied: across
+#: them the shape is round (a tube's cross-section, a sphere), so which directions the eigen-solver returns there
+#: is set by the triangulation, not the shape, and the mesh's own coordinate axes are used instead.
+AXIS_TIE = 0.05
+
+#: Default long side of a panel in pixels; the short side is 3/4 of it.
+PANEL_LONG_SIDE = 480
+
+#: Fraction of the free part of a panel (less the title and colour bar) that the mesh's picture spans.
+FILL = 0.92
+
+_TITLE_FONT_SIZE = 11
+_BAR_LEFT = 0.85   # the colour bar's left edge, as a fraction of the panel's width
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -84,8 +111,8 @@ class Figure:
 
 
 def render_mesh(verts, faces, scalars=None, *, title=None, cmap="viridis", clim=None, scalar_bar_title=None,
-                view="iso", window_size=(480, 360), show_edges=False, color=None, interactive=False,
-                lighting=True) -> Figure:
+                view="auto", window_size=None, show_edges=False, color=None, interactive=False,
+                lighting=True, view_from=None) -> Figure:
     """Render one triangle mesh, optionally coloured by a per-vertex scalar field.
 
     Parameters
@@ -105,12 +132,22 @@ def render_mesh(verts, faces, scalars=None, *, title=None, cmap="viridis", clim=
         range value -/+ 0.5.
     scalar_bar_title : str, optional
         Label of the colour bar (its units, say).
-    view : str or camera position
-        ``"iso"`` (default), ``"xy"`` (x to the right, y up), ``"xz"``, ``"yz"``, ``"yx"``,
-        ``"zx"``, ``"zy"``, an alias in :data:`VIEW_ALIASES` (``"front"`` is ``"xy"``), or an
-        explicit pyvista camera position ``[(position), (focal point), (view up)]``.
-    window_size : (int, int)
-        Width and height of the picture in pixels.
+    view : str, 3-vector or camera position
+        ``"auto"`` (default): the view follows the mesh's own shape (:func:`view_axes`): its
+        longest principal axis vertical, the camera along its shortest one, facing its widest
+        side, so that a body scanned y-up or z-up stands upright; a longest axis along the
+        mesh's x axis stays horizontal (a bar, a flag). ``"+y"``, ``"-z"`` (any of
+        :data:`UP_AXES`) or an up vector ``(ux, uy, uz)``: that direction up, the camera still
+        facing the mesh's widest side. ``"xy"`` (x to the right, y up, seen from +z),
+        ``"xz"``, ``"yz"``, ``"yx"``, ``"zx"``, ``"zy"``, ``"iso"`` or an alias in
+        :data:`VIEW_ALIASES` (``"front"`` is ``"xy"``): pyvista's fixed views. All these are
+        framed so that the mesh fills :data:`FILL` of the panel, clear of the title and the
+        colour bar. An explicit pyvista camera position ``[(position), (focal point), (view
+        up)]`` is used as it is.
+    window_size : (int, int), int or None
+        Width and height of the picture in pixels; an int is the long side, the short side 3/4
+        of it, upright (portrait) when the mesh is taller than wide in the view (by more than
+        :data:`AXIS_TIE`); None (default) is :data:`PANEL_LONG_SIDE`.
     show_edges : bool
         Draw the triangle edges.
     color : colour, optional
@@ -122,6 +159,10 @@ def render_mesh(verts, faces, scalars=None, *, title=None, cmap="viridis", clim=
     lighting : bool
         Shade the surface (default). ``False`` draws flat, unlit colours: a heat map's
         pixels are then exactly the colormap's colours.
+    view_from : (V, 3) float or sequence of them, optional
+        The shapes whose principal axes choose an ``"auto"`` (or up-axis) view, when not the
+        rendered ones: a model's rest mesh, say, so that every picture of its shapes is taken
+        from the same side. Same connectivity as ``faces``.
 
     Returns
     -------
@@ -129,12 +170,13 @@ def render_mesh(verts, faces, scalars=None, *, title=None, cmap="viridis", clim=
     """
     return render_grid([verts], faces, None if scalars is None else [scalars], titles=[title], ncols=1, clim=clim,
                        cmap=cmap, scalar_bar_title=scalar_bar_title, view=view, window_size=window_size,
-                       show_edges=show_edges, color=color, interactive=interactive, lighting=lighting)
+                       show_edges=show_edges, color=color, interactive=interactive, lighting=lighting,
+                       view_from=view_from)
 
 
 def render_grid(verts_list, faces, scalars=None, *, titles=None, ncols=None, clim=None, link_views=True,
-                cmap="viridis", scalar_bar_title=None, view="iso", window_size=(480, 360), show_edges=False,
-                color=None, interactive=False, lighting=True) -> Figure:
+                cmap="viridis", scalar_bar_title=None, view="auto", window_size=None, show_edges=False,
+                color=None, interactive=False, lighting=True, view_from=None) -> Figure:
     """Render several shapes of one connectivity (frames of a sequence) side by side.
 
     Parameters
@@ -156,13 +198,15 @@ def render_grid(verts_list, faces, scalars=None, *, titles=None, ncols=None, cli
         One camera for all panels, framing all shapes at once, so that motion between
         frames shows as motion in the picture (default). False frames each panel on its
         own shape.
-    cmap, scalar_bar_title, view, window_size, show_edges, color, interactive, lighting
-        As in :func:`render_mesh`; ``window_size`` is the size of one panel.
+    cmap, scalar_bar_title, view, window_size, show_edges, color, interactive, lighting, view_from
+        As in :func:`render_mesh`; ``window_size`` is the size of one panel. The view
+        (``"auto"`` or an up axis) is chosen once, from all the shapes (or ``view_from``),
+        so that every panel is seen from the same side.
 
     Returns
     -------
     Figure
-        ``ncols * window_size[0]`` by ``nrows * window_size[1]`` pixels.
+        ``ncols`` panels wide and ``nrows`` panels high.
     """
     import pyvista as pv
 
@@ -177,7 +221,8 @@ def render_grid(verts_list, faces, scalars=None, *, titles=None, ncols=None, cli
     if len(titles) != n:
         raise ValueError(f"got {len(titles)} titles for {n} meshes")
     ranges = _color_ranges(fields, clim)
-    width, height = (int(s) for s in window_size)
+    axes, (width, height) = _plan_view(view, shapes, faces, window_size, view_from)
+    region = _free_region(height, titled=any(titles), bar=any(f is not None for f in fields))
     backend, reason = _interactive_backend() if interactive else (None, None)
     if interactive and backend is None:
         warnings.warn(f"interactive=True: showing a static image because {reason}", stacklevel=2)
@@ -186,15 +231,17 @@ def render_grid(verts_list, faces, scalars=None, *, titles=None, ncols=None, cli
                          window_size=(width * ncols, height * nrows), theme=_theme(),
                          lighting="light kit" if lighting else "none")
     try:
-        union = _union_bounds(shapes)
         for k, (points, field) in enumerate(zip(shapes, fields)):
             plotter.subplot(k // ncols, k % ncols)
             _add_shape(plotter, pv.PolyData.from_regular_faces(points, faces), field, ranges[k], k,
                        show_bar=field is not None and (clim == "each" or k == n - 1), cmap=cmap,
                        scalar_bar_title=scalar_bar_title, show_edges=show_edges, color=color, lighting=lighting)
             if titles[k]:
-                plotter.add_text(str(titles[k]), position="upper_edge", font_size=11, color="black")
-            _set_view(plotter.renderer, view, union if link_views else _union_bounds([points]))
+                plotter.add_text(str(titles[k]), position="upper_edge", font_size=_TITLE_FONT_SIZE, color="black")
+            if axes is None:   # an explicit camera position, used as it is
+                plotter.renderer.camera_position = check_view(view)
+            else:
+                _frame(plotter.renderer, axes, shapes if link_views else [points], width / height, region)
         if link_views and n > 1:
             plotter.link_views()
         image = plotter.screenshot(return_img=True)
@@ -301,23 +348,214 @@ def _add_shape(plotter, mesh, field, crange, k, *, show_bar, cmap, scalar_bar_ti
                                           title_font_size=14, label_font_size=12), **style)
 
 
-def _union_bounds(shapes):
-    points = np.concatenate(shapes)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    return (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+def check_view(view):
+    """``view`` in a canonical form: ``"auto"``, a pyvista view name (aliases resolved), a unit up
+    vector (a (3,) array) or a camera position (three 3-vectors), as :func:`render_mesh` takes it.
 
-
-def _set_view(renderer, view, bounds):
-    """Point the camera as ``view`` says, then frame ``bounds`` (all panels' shapes when views are linked)."""
+    Raises
+    ------
+    ValueError
+        Naming the choices, for anything else.
+    """
     if isinstance(view, str):
         name = VIEW_ALIASES.get(view.lower(), view.lower())
-        if name not in ("xy", "xz", "yz", "yx", "zx", "zy", "iso"):
-            raise ValueError(f"view must be one of xy, xz, yz, yx, zx, zy, iso, {', '.join(VIEW_ALIASES)} "
-                             f"or a camera position, got {view!r}")
-        renderer.camera_position = name
-        renderer.reset_camera(bounds=bounds)
+        if name == "auto" or name in _NAMED_VIEWS:
+            return name
+        if name in UP_AXES:
+            return UP_AXES[name].copy()
+        raise ValueError(f"view must be auto, {', '.join(_NAMED_VIEWS)}, {', '.join(VIEW_ALIASES)}, an up axis "
+                         f"({', '.join(UP_AXES)}), an up vector or a camera position, got {view!r}")
+    if hasattr(view, "to_list"):   # a pyvista CameraPosition, as ``plotter.camera_position`` returns
+        view = view.to_list()
+    try:
+        array = np.asarray(view, dtype=np.float64)
+    except (TypeError, ValueError):
+        array = None
+    if array is not None and array.shape == (3, 3) and np.isfinite(array).all():
+        return [tuple(float(c) for c in row) for row in array]
+    if array is None or array.shape != (3,) or not np.isfinite(array).all() or not np.linalg.norm(array) > 0:
+        raise ValueError(f"view must be a name, an up vector (3 finite numbers, not all 0) or a camera position "
+                         f"[(position), (focal point), (view up)], got {view!r}")
+    return array / np.linalg.norm(array)
+
+
+def view_axes(verts_list, faces=None, view="auto"):
+    """The camera's axes for ``view`` on these shapes: rows (right, up, toward), orthonormal and right-handed,
+    ``toward`` pointing from the mesh to the camera.
+
+    ``"auto"`` uses the principal axes of the shapes' surfaces: the eigenvectors of their area-weighted
+    covariance, each shape about its own centroid (so motion between frames does not count as shape), averaged
+    over the shapes; without faces, of the vertices. The camera looks along the shortest axis, so it faces the
+    widest side; the longest axis is up, unless it runs nearer the mesh's x axis than its y and z axes: x then
+    stays across the picture, as it does in both the y-up and the z-up conventions, and the middle axis is up.
+    Axes tied in spread (:data:`AXIS_TIE`) are replaced by the mesh's coordinate axes that span the same
+    directions, up preferring z, then y, then x, and right preferring x. Up and right point to the positive side
+    of the coordinate axis each lies nearest, so a mesh modelled y-up or z-up comes out head up. The result does
+    not depend on the order of the vertices or faces; a rigid rotation of the input rotates the axes with it, up
+    to their signs (and to the x rule above): the same picture, perhaps turned half a turn or seen from behind.
+
+    An up vector (or :data:`UP_AXES` name) fixes up; right is then the longest principal direction across it.
+    A named view returns pyvista's axes for it.
+    """
+    spec = check_view(view)
+    if isinstance(spec, str) and spec != "auto":
+        right, up = (np.asarray(a, dtype=np.float64) for a in _NAMED_VIEWS[spec])
+        right, up = right / np.linalg.norm(right), up / np.linalg.norm(up)
+        return np.stack([right, up, np.cross(right, up)])
+    if isinstance(spec, list):
+        raise ValueError("view_axes: a camera position fixes the camera itself; it has no automatic axes")
+    shapes = [np.asarray(v, dtype=np.float64) for v in verts_list]
+    faces = np.zeros((0, 3), dtype=np.int64) if faces is None else np.asarray(faces, dtype=np.int64)
+    cov = sum(_surface_covariance(points, faces) for points in shapes) / len(shapes)
+    return _auto_axes(cov) if isinstance(spec, str) else _axes_with_up(cov, spec)
+
+
+def _surface_covariance(points, faces):
+    """Covariance (3, 3) of a point drawn uniformly on the surface; of the vertices where there is no area.
+
+    Per triangle (a, b, c) of area A, the second moment of the uniform distribution is
+    A (a a^T + b b^T + c c^T + s s^T) / 12 with s = a + b + c, and the first moment A s / 3."""
+    p = points - points.mean(axis=0)   # about the vertex mean first: no cancellation far from the origin
+    area = np.zeros(0)
+    if faces.size:
+        a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    if not area.sum() > 0:
+        return np.cov(p.T, bias=True) if len(p) > 1 else np.zeros((3, 3))
+    s = a + b + c
+    second = sum(np.einsum("f,fi,fj->ij", area, v, v) for v in (a, b, c, s)) / (12.0 * area.sum())
+    first = (area @ s) / (3.0 * area.sum())
+    return second - np.outer(first, first)
+
+
+#: Which coordinate axes each screen axis prefers, first to last, where the shape does not decide.
+_PREFER = {"up": (2, 1, 0), "right": (0, 1, 2)}
+
+
+def _auto_axes(cov):
+    values, vectors = np.linalg.eigh(cov)
+    spread = np.sqrt(np.clip(values[::-1], 0.0, None))   # longest first
+    vectors = vectors[:, ::-1]
+    longest_along_x = int(np.argmax(np.abs(vectors[:, 0]))) == 0
+    roles = ("right", "up", "toward") if longest_along_x else ("up", "right", "toward")
+    chosen = {}
+    for group in _tied_groups(spread):
+        if len(group) == 1:
+            chosen[roles[group[0]]] = vectors[:, group[0]]
+            continue
+        # round across these axes: take the coordinate axes in their span instead
+        span = sum(np.outer(vectors[:, i], vectors[:, i]) for i in group)
+        for role in ("up", "right"):
+            if role in (roles[i] for i in group):
+                chosen[role] = _coordinate_axis_in(span, role)
+                span = span - np.outer(chosen[role], chosen[role])
+    right, up = _signed(chosen["right"], "right"), _signed(chosen["up"], "up")
+    return np.stack([right, up, np.cross(right, up)])
+
+
+def _axes_with_up(cov, up):
+    helper = np.eye(3)[int(np.argmin(np.abs(up)))]
+    across = np.cross(up, helper)
+    across /= np.linalg.norm(across)
+    basis = np.stack([across, np.cross(up, across)], axis=1)   # (3, 2): the plane across ``up``
+    values, vectors = np.linalg.eigh(basis.T @ cov @ basis)
+    spread = np.sqrt(np.clip(values[::-1], 0.0, None))
+    if len(_tied_groups(spread)) == 1:
+        right = _coordinate_axis_in(np.eye(3) - np.outer(up, up), "right")
     else:
-        renderer.camera_position = view
+        right = basis @ vectors[:, -1]
+    right = _signed(right, "right")
+    return np.stack([right, up, np.cross(right, up)])
+
+
+def _tied_groups(spread):
+    """Runs of consecutive spreads (sorted, largest first) within :data:`AXIS_TIE` of each other."""
+    groups = [[0]]
+    for i in range(1, len(spread)):
+        if spread[i - 1] - spread[i] <= AXIS_TIE * spread[i - 1]:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
+def _coordinate_axis_in(projector, role):
+    """The coordinate axis nearest the subspace of ``projector``, projected into it (unit length); ties go to
+    the role's preference. The squared length of axis k's projection is projector[k, k]."""
+    reach = np.diag(projector)
+    # a tie up to rounding of the projector (entries of order 1, sums of 3 products)
+    best = next(k for k in _PREFER[role] if reach[k] >= reach.max() - 8 * np.finfo(float).eps)
+    if not reach[best] > 0:
+        raise ValueError("view: no direction left for the screen's axes")   # cannot happen for rank >= 1
+    return projector[:, best] / np.sqrt(reach[best])
+
+
+def _signed(vector, role):
+    """``vector`` turned to the positive side of the coordinate axis it lies nearest (ties: the role's order)."""
+    size = np.abs(vector)
+    nearest = next(k for k in _PREFER[role] if size[k] >= size.max() - 8 * np.finfo(float).eps)
+    return vector if vector[nearest] > 0 else -vector
+
+
+def _plan_view(view, shapes, faces, window_size, view_from):
+    """(axes or None for a camera position, (width, height) of one panel)."""
+    spec = check_view(view)
+    if view_from is not None:
+        view_from = np.asarray(view_from, dtype=np.float64)
+        view_from = view_from[None] if view_from.ndim == 2 else view_from
+        if view_from.ndim != 3 or view_from.shape[1:] != shapes[0].shape:
+            raise ValueError(f"view_from must hold shapes like the rendered ones, {shapes[0].shape}, got "
+                             f"{view_from.shape}")
+    axes = None if isinstance(spec, list) else view_axes(shapes if view_from is None else view_from, faces, spec)
+    if window_size is not None and not isinstance(window_size, (int, np.integer)):
+        width, height = (int(s) for s in window_size)
+        if width < 1 or height < 1:
+            raise ValueError(f"window_size must be positive, got {window_size}")
+        return axes, (width, height)
+    long_side = PANEL_LONG_SIDE if window_size is None else int(window_size)
+    if long_side < 4:
+        raise ValueError(f"window_size must be at least 4 pixels, got {window_size}")
+    short_side = round(0.75 * long_side)
+    if axes is None:
+        return None, (long_side, short_side)
+    points = np.concatenate(shapes)
+    across, tall = np.ptp(points @ axes[0]), np.ptp(points @ axes[1])
+    # upright only for a mesh clearly taller than wide: a round one keeps the usual landscape panel
+    upright = tall - across > AXIS_TIE * tall
+    return axes, ((short_side, long_side) if upright else (long_side, short_side))
+
+
+def _free_region(height, *, titled, bar):
+    """The part of a panel the mesh may fill, in normalised device coordinates ((x0, x1), (y0, y1))."""
+    top = 1.0 - (2.0 * 2.5 * _TITLE_FONT_SIZE / height if titled else 0.0)   # the title's line and its margin
+    right = 2.0 * (_BAR_LEFT - 0.03) - 1.0 if bar else 1.0                   # clear of the colour bar
+    return (-1.0, right), (-1.0, top)
+
+
+def _frame(renderer, axes, shapes, aspect, region):
+    """Point the camera along ``axes`` (right, up, toward) and back it off until every vertex of ``shapes``
+    projects into :data:`FILL` of ``region`` (perspective: a vertex nearer the camera looks larger)."""
+    _, up, toward = axes
+    points = np.concatenate(shapes)
+    coords = points @ axes.T   # (V, 3): along right, up, toward
+    lo, hi = coords.min(axis=0), coords.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    (x0, x1), (y0, y1) = region
+    half_x, half_y = 0.5 * (x1 - x0) * FILL, 0.5 * (y1 - y0) * FILL
+    camera = renderer.camera
+    t = np.tan(np.radians(camera.view_angle) / 2.0)
+    rel = coords - centre
+    depth_needed = np.maximum(np.abs(rel[:, 0]) / (half_x * t * aspect), np.abs(rel[:, 1]) / (half_y * t))
+    size = float(np.max(hi - lo))
+    distance = float(np.max(rel[:, 2] + depth_needed))
+    distance = max(distance, float(rel[:, 2].max()) + 0.01 * size) if size > 0 else 1.0
+    focal = centre @ axes
+    camera.focal_point = tuple(focal)
+    camera.position = tuple(focal + distance * toward)
+    camera.up = tuple(up)
+    # the optical axis at the free region's centre (vtk's window centre moves the picture the other way)
+    camera.SetWindowCenter(-0.5 * (x0 + x1), -0.5 * (y0 + y1))
+    renderer.reset_camera_clipping_range()
 
 
 def _interactive_backend():
