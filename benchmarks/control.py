@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/control.py [--verts 2200 --components 50 --points 20 --iterations 60]``.
 The model has the autoencoder's shapes at the paper's SCAPE size but random weights (std 0.3, the speed does not
 depend on training); its training codes are random. Prints, from one run: the time of one fit (compiled once
-beforehand, as a user fitting many shapes pays it once per control-point count), its L-BFGS iterations, and the
+beforehand, as a user fitting many shapes pays it once per control-point count), per L-BFGS iteration (the
+iterations that ran: at most ``--iterations``, fewer when the fit stalls), and the
 floor measured in the same run: one bare prefactored solve (the forward and the backward pass each need one per
 function evaluation) and one decode of the latent code; and the ratio of a fit to (iterations x that floor).
 The goal (issue 6): a fit under one second at this size.
@@ -54,9 +55,10 @@ def main() -> None:
           f"iterations, cpus: {jax.local_device_count()} JAX device(s)")
 
     t = time.perf_counter()
-    control.fit_model(model, ctrl, targets, steps=args.iterations)
+    fit = control.fit_model(model, ctrl, targets, steps=args.iterations)
     first = time.perf_counter() - t
     fit_time = best(lambda: control.fit_model(model, ctrl, targets, steps=args.iterations), args.repeats)
+    iterations = len(fit.loss)          # fewer than --iterations when the fit stalls (control.STALL)
 
     solver = model.solver()
     rhs = np.random.default_rng(1).normal(size=(1, seq.n_verts, 3))
@@ -69,11 +71,11 @@ def main() -> None:
     print(f"\n{'':34}{'seconds':>10}")
     print(f"{'first fit (compiles)':34}{first:>10.3f}")
     print(f"{'one fit, compiled':34}{fit_time:>10.3f}")
-    print(f"{'per L-BFGS iteration':34}{fit_time / args.iterations:>10.5f}")
+    print(f"{'per L-BFGS iteration':34}{fit_time / iterations:>10.5f}   ({iterations} iterations ran)")
     print(f"{'floor: bare solve':34}{solve_time:>10.5f}")
     print(f"{'floor: decode z -> features':34}{decode_time:>10.5f}")
     print(f"{'floor: 2 solves + decode':34}{floor:>10.5f}")
-    print(f"\nratio of one iteration to the floor: {fit_time / args.iterations / floor:.1f}x "
+    print(f"\nratio of one iteration to the floor: {fit_time / iterations / floor:.1f}x "
           f"(an iteration evaluates the objective and its gradient about once, more when the line search backtracks)")
     print(f"goal: one fit under 1 s: {'met' if fit_time < 1.0 else 'NOT met'} ({fit_time:.2f} s)")
 

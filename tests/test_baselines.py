@@ -1,12 +1,15 @@
-"""meshae.baselines.PCA against an independent eigendecomposition, exactness and closed forms; meshae.metrics.e_rms."""
+"""meshae.baselines.PCA against an independent eigendecomposition, exactness and closed forms; weights fitted to
+positions (numpy's least squares, the ACAP fit's optimality); meshae.metrics.e_rms."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from tolerance import sum_error
 
 import data_gen
 from meshae import MeshError, acap, baselines, metrics
+from meshae.model import FIT_PRIOR
 
 
 @pytest.fixture(scope="module")
@@ -175,3 +178,78 @@ def test_naive_acap_equals_consistent_pca_below_180_degrees_and_breaks_past_it()
     assert e_naive > 5 * e_good, (e_naive, e_good)
     with pytest.raises(ValueError, match="NaiveACAP"):
         baselines.NaiveACAP(consistent=True)
+
+
+# --- weights fitted to positions ------------------------------------------------------------------
+
+def _rms(a, b):
+    """RMS vertex distance with each shape's translation removed (N, V, 3) or (V, 3)."""
+    d = (a - a.mean(axis=-2, keepdims=True)) - (b - b.mean(axis=-2, keepdims=True))
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1))))
+
+
+@pytest.mark.parametrize("make, base", [(lambda: baselines.PCA(), lambda m: m.mean),
+                                        (lambda: baselines.SPLOCS(n_iter=2), lambda m: m.result["rest"])])
+def test_fit_codes_on_positions_is_numpys_least_squares_with_a_free_translation(bar, make, base):
+    """Against numpy's lstsq on the components and three translation columns (the translation an unknown, not
+    eliminated by centring as the implementation does); unseen and moved shapes."""
+    method = make().fit(bar.subset(slice(0, 7)), 3)
+    unseen = bar.frames[7:] + np.array([0.5, -1.0, 2.0])
+    A = method.components.reshape(3, -1).T                                  # (3V, K)
+    T = np.tile(np.eye(3), (bar.n_verts, 1))                                # (3V, 3): x, y, z of every vertex
+    rhs = (unseen - base(method)).reshape(len(unseen), -1).T
+    expected = np.linalg.lstsq(np.c_[A, T], rhs, rcond=None)[0][:3].T
+    W = method.fit_codes(unseen)
+    np.testing.assert_allclose(W, expected, rtol=0, atol=1e-10 * np.abs(expected).max())
+    np.testing.assert_allclose(method.fit_codes(unseen - 7.0), W, rtol=0, atol=1e-10 * np.abs(W).max())
+    # the least squares is at least as close as the projection, which does not let the shape move
+    assert _rms(method.decode(W), unseen) <= _rms(method.reconstruct(unseen), unseen) * (1 + 1e-12)
+
+
+def test_train_weights_are_the_training_shapes_projections(bar):
+    for method in (baselines.PCA(), baselines.PCA(space="acap"), baselines.SPLOCS(n_iter=2)):
+        method.fit(bar, 3)
+        np.testing.assert_allclose(method.train_weights, method.project(bar.frames), rtol=0,
+                                   atol=1e-10 * np.abs(method.train_weights).max())
+
+
+def test_fit_codes_on_acap_features_reproduces_a_shape_decoded_from_known_weights(bar):
+    """Through the ACAP solve, from the training weights' mean: the fit minimises D(w) + P(w), so it ends with
+    D <= P(w_true) (D(w_true) = 0), up to the float32 rounding of the 3 V positions it compares."""
+    pca = baselines.PCA(space="acap").fit(bar.subset(slice(0, 7)), 3)
+    W_train = pca.train_weights
+    w_true = W_train[2] + 0.5 * W_train.std(axis=0)
+    target = pca.decode(w_true[None])[0]
+    W = pca.fit_codes(target + [1.0, 0.0, -2.0], start="mean")
+    u = (w_true - W_train.mean(axis=0)) / np.sqrt(np.mean(W_train.std(axis=0) ** 2))   # one spread for all
+    size2 = np.mean(np.sum((bar.rest - bar.rest.mean(axis=0)) ** 2, axis=1))
+    bound = np.sqrt(FIT_PRIOR * size2 * np.mean(u * u)) + 2 * sum_error(3 * bar.n_verts, np.abs(target).max())
+    assert _rms(pca.decode(W)[0], target) <= bound
+    assert _rms(pca.decode(W_train.mean(axis=0)[None])[0], target) > 5 * bound   # the start lies well outside
+
+
+@pytest.mark.parametrize("make", [lambda: baselines.NaiveACAP(), lambda: baselines.SPLOCS(space="acap", n_iter=2)])
+def test_fit_codes_on_acap_features_start_at_the_projection(bar, make):
+    """The other bases on ACAP features fit the same way; from their projection (the default start) the fit keeps
+    the lowest objective it met, so its shape is at least as close, up to the prior and the float32 rounding."""
+    method = make().fit(bar.subset(slice(0, 7)), 3)
+    unseen = bar.frames[8:9]
+    W = method.fit_codes(unseen, steps=20)
+    assert W.shape == (1, 3)
+    W_train = method.train_weights
+    u = (method.project(unseen)[0] - W_train.mean(axis=0)) / np.sqrt(np.mean(W_train.std(axis=0) ** 2))
+    prior = FIT_PRIOR * np.mean(np.sum((bar.rest - bar.rest.mean(0)) ** 2, axis=1)) * np.mean(u * u)
+    bound = np.sqrt(_rms(method.reconstruct(unseen), unseen) ** 2 + prior)   # D + P at the start, P >= 0 at the end
+    assert _rms(method.decode(W), unseen) <= bound + 2 * sum_error(3 * bar.n_verts, np.abs(unseen).max())
+
+
+def test_fit_codes_bad_input(bar):
+    with pytest.raises(ValueError, match="not fitted"):
+        baselines.PCA().fit_codes(bar.frames)
+    pca = baselines.PCA(space="acap").fit(bar, 2)
+    with pytest.raises(MeshError, match="PCA: frames must be"):
+        pca.fit_codes(np.zeros((1, 5, 3)))
+    with pytest.raises(ValueError, match="start must be"):
+        pca.fit_codes(bar.frames[0], start="encoder")
+    with pytest.raises(ValueError, match="prior must be"):
+        pca.fit_codes(bar.frames[0], prior=np.nan)

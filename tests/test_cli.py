@@ -1,10 +1,11 @@
 """meshae.cli: every subcommand on a small data_gen sequence written to disk, run in-process through
-``meshae.cli.main(argv)``; outputs checked against the library (model, components, synthesis, E_rms); user
-errors give exit status 2 and one line on stderr; nothing is overwritten without --force; Procrustes alignment
-against a closed form; one real ``python -m meshae --help``."""
+``meshae.cli.main(argv)``; outputs checked against the library (model, components, synthesis, E_rms and STED of
+encoded and fitted codes, the splits); user errors give exit status 2 and one line on stderr; nothing is
+overwritten without --force; one real ``python -m meshae --help``."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import shlex
@@ -108,7 +109,7 @@ def test_fit_compares_the_model_with_the_mean_shape_and_warns_when_it_does_worse
     for steps, worse in ((1, True), (2000, False)):   # untrained, and trained as the authors did
         out = tmp_path / f"steps{steps}"
         assert cli.main(["fit", str(data_dir), "-K", str(K), "--out", str(out), "--steps", str(steps),
-                         "--test-every", "3", "--no-baselines", "--quiet"]) == 0
+                         "--test-every", "3", "--no-baselines", "--encoder-only", "--quiet"]) == 0
         err = capsys.readouterr().err
         run = json.loads((out / "report.json").read_text())
         assert (run["e_rms"]["train"] > run["e_rms_mean_shape"]["train"]) == worse, run["e_rms"]
@@ -139,7 +140,7 @@ def test_ctrl_c_keeps_the_last_checkpoint_and_the_printed_command_finishes_the_s
     checkpoints), it writes bitwise the model of the run that was never interrupted. A finished run trains
     further with a larger --steps; --force without --resume clears an earlier run's checkpoints."""
     argv = ["fit", str(data_dir), "-K", str(K), "--steps", "12", "--checkpoint-every", "5", "--test-every", "3",
-            "--no-baselines", "--quiet"]
+            "--no-baselines", "--encoder-only", "--quiet"]
     assert cli.main(argv + ["--out", str(tmp_path / "a")]) == 0
     capsys.readouterr()
     whole = Model.load(tmp_path / "a" / "model.npz")
@@ -263,8 +264,70 @@ def test_fit_reports_the_linear_baselines_at_the_same_k(fitted, bar, tmp_path, d
     assert "baselines" not in json.loads((out / "report.json").read_text())
     out = tmp_path / "wide"   # K above the 5 training shapes: PCA has only 5 directions
     assert cli.main(["fit", str(data_dir), "--components", "7", "--out", str(out), "--steps", "2", "--quiet",
-                     "--train-every", "2"]) == 0
+                     "--train-every", "2", "--encoder-only"]) == 0
     assert json.loads((out / "report.json").read_text())["baselines"]["n_components"] == 5
+
+
+def _placed_sted(truth, approx, faces):
+    """STED as report.json gives it: each reconstruction first moved onto its shape's centroid."""
+    return metrics.sted(truth, approx + (truth.mean(axis=1) - approx.mean(axis=1))[:, None], faces)
+
+
+def test_fit_reports_both_protocols_on_the_held_out_shapes(fitted, bar):
+    """report.json's held_out: E_rms and STED of the autoencoder and each baseline on the held-out shapes, by its
+    own map (the numbers e_rms and baselines give) and from codes fitted to the shapes (the library's
+    fit_codes, shape by shape as reconstruct --fit does)."""
+    from meshae import baselines
+
+    report = json.loads((fitted / "report.json").read_text())
+    held = report["held_out"]
+    train, test = np.array(report["train"]), np.array(report["test"])
+    assert set(held) == {"note", "autoencoder", "pca_positions", "pca_acap"}
+    assert all(set(held[m]) == {"encoded", "fitted"} and set(held[m]["fitted"]) == {"e_rms", "sted"}
+               for m in held if m != "note")
+    truth = bar.frames[test]
+    assert held["autoencoder"]["encoded"]["e_rms"] == report["e_rms"]["test"]
+    for name in ("pca_positions", "pca_acap"):
+        assert held[name]["encoded"]["e_rms"] == report["baselines"][name]["test"]
+    model = Model.load(fitted / "model.npz")
+    fitted_shapes = model.decode(np.concatenate([model.fit_codes(f) for f in truth]))
+    assert held["autoencoder"]["fitted"]["e_rms"] == pytest.approx(metrics.e_rms(truth, fitted_shapes), rel=1e-9)
+    assert held["autoencoder"]["fitted"]["sted"] == pytest.approx(_placed_sted(truth, fitted_shapes, bar.faces),
+                                                                  rel=1e-9)
+    assert held["autoencoder"]["encoded"]["sted"] == pytest.approx(
+        _placed_sted(truth, model.reconstruct(truth), bar.faces), rel=1e-9)
+    pca = baselines.PCA().fit(bar.subset(train), K)
+    assert held["pca_positions"]["fitted"]["e_rms"] == pytest.approx(
+        metrics.e_rms(truth, pca.decode(pca.fit_codes(truth))), rel=1e-9)
+
+
+def _frame_files(folder):
+    return sorted(str(p) for p in folder.glob("frame_*.obj"))
+
+
+def test_fit_test_random_holds_out_n_shapes_seeded_and_never_the_reference(tmp_path, data_dir, bar):
+    """--test-random N --seed S is meshae.split_random with the reference's index: the reference mesh (here
+    --reference naming frame 4; in the folder, its rest file, which is no frame) always trained on, the same
+    split for the same seed. --encoder-only leaves the fitted codes out of report.json."""
+    files = _frame_files(data_dir)
+    splits = {}
+    for seed in (0, 1, 0):
+        out = tmp_path / f"seed{seed}_{len(splits)}"
+        assert cli.main(["fit", *files, "--reference", files[4], "-K", "2", "--out", str(out), "--steps", "2",
+                         "--test-random", "6", "--seed", str(seed), "--no-baselines", "--encoder-only",
+                         "--quiet"]) == 0
+        report = json.loads((out / "report.json").read_text())
+        expected = meshae.split_random(10, n_test=6, seed=seed, reference=4)
+        assert (report["train"], report["test"]) == (expected[0].tolist(), expected[1].tolist())
+        assert 4 in report["train"] and report["split"] == f"--test-random 6 --seed {seed}"
+        assert set(report["held_out"]["autoencoder"]) == {"encoded"}
+        splits.setdefault(seed, []).append(report["test"])
+    assert splits[0][0] == splits[0][1] and splits[0][0] != splits[1][0]
+    out = tmp_path / "folder"
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "2", "--test-random", "3",
+                     "--no-baselines", "--encoder-only", "--quiet"]) == 0
+    assert json.loads((out / "report.json").read_text())["test"] == \
+        meshae.split_random(10, n_test=3, seed=0, reference=None)[1].tolist()
 
 
 def test_fit_says_and_records_a_collapsed_network(capsys, monkeypatch, tmp_path, data_dir):
@@ -291,7 +354,7 @@ def test_fit_force_replaces_and_cleans_stale_components(tmp_path, data_dir):
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "3", "--out", str(out), "--steps", "2", "--quiet"]) == 0
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "2", "--quiet",
-                     "--force", "--train-every", "2"]) == 0
+                     "--force", "--train-every", "2", "--encoder-only"]) == 0
     assert Model.load(out / "model.npz").n_components == 2
     assert len(list((out / "components").glob("rank*.obj"))) == 2
     assert json.loads((out / "report.json").read_text())["train"] == [0, 2, 4, 6, 8]
@@ -311,7 +374,7 @@ def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option
 def test_fit_splocs_reports_the_papers_baselines(capsys, tmp_path, data_dir, bar):
     """--splocs: report.json gives SPLOCS on positions and on ACAP features at the model's K (here above the 8
     training shapes, where PCA stops at 8), the same numbers as meshae.baselines.SPLOCS fitted here, and the last
-    line says them; with --no-baselines it is refused."""
+    lines say them; held_out has every method under both protocols; with --no-baselines it is refused."""
     from meshae import baselines
 
     out = tmp_path / "run"
@@ -327,6 +390,16 @@ def test_fit_splocs_reports_the_papers_baselines(capsys, tmp_path, data_dir, bar
             expected = metrics.e_rms(bar.frames[idx], method.reconstruct(bar.frames[idx]))
             assert linear[f"splocs_{space}"][split] == pytest.approx(expected, rel=1e-9)
     assert f"SPLOCS at K=9, E_rms held out: on positions {linear['splocs_positions']['test']:.3f}" in said
+    held = json.loads((out / "report.json").read_text())["held_out"]
+    assert set(held) - {"note"} == set(cli.METHOD_NAMES)
+    for name, errors in held.items():
+        if name != "note":
+            assert np.isfinite([errors[p][m] for p in ("encoded", "fitted") for m in ("e_rms", "sted")]).all()
+    splocs = baselines.SPLOCS(space="positions").fit(bar.subset(train), 9)
+    assert held["splocs_positions"]["fitted"]["e_rms"] == pytest.approx(
+        metrics.e_rms(bar.frames[test], splocs.decode(splocs.fit_codes(bar.frames[test]))), rel=1e-9)
+    last = said.strip().splitlines()[-1]
+    assert last.startswith("fit: held out, E_rms encoded / fitted: autoencoder ") and "SPLOCS on ACAP" in last
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--splocs",
                             "--no-baselines"], "--splocs adds to the baselines")
 
@@ -339,7 +412,7 @@ def test_fit_batch_size_and_learning_rate_reach_the_library(tmp_path, data_dir, 
     monkeypatch.setattr(tr, "fit", lambda *a, **kw: (seen.append(kw), fit(*a, **kw))[1])
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
-                     "--batch-size", "4", "--learning-rate", "2e-3", "--test-every", "5"]) == 0
+                     "--batch-size", "4", "--learning-rate", "2e-3", "--test-every", "5", "--encoder-only"]) == 0
     settings = Model.load(out / "model.npz").settings
     assert (settings["batch_size"], settings["learning_rate"]) == (4, 2e-3)
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "1", "--quiet", "--force"]) == 0
@@ -374,6 +447,11 @@ def test_fit_user_errors(capsys, tmp_path, data_dir, bar):
                             "--out", out], "frame_0000.obj")
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-every", "11"],
                    "--test-every 11 holds out none of the 10 shapes")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-random", "9"],
+                   "--test-random 9 leaves 1 of the 10 shapes for training; fit needs at least 2")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-random", "0"], "must be >= 1")
+    run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", out, "--test-random", "3", "--test-every",
+                            "2"], "not allowed with argument")
     run_user_error(capsys, ["fit", str(data_dir), str(data_dir / "frame_0000.obj"), "-K", "2", "--out", out],
                    "is a folder")
     assert not (tmp_path / "o").exists()
@@ -431,6 +509,30 @@ def test_reconstruct_writes_each_input_under_its_name(fitted, data_dir, bar, tmp
     # the float32 network's results depend in their last bits on the batch (11 shapes against 1): 1e-6 is ten
     # float32 units of the bar's size (about 1), through one float64 solve
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+def test_reconstruct_fit_writes_the_decoded_fitted_codes(capsys, fitted, data_dir, bar, tmp_path):
+    """--fit: each input's code fitted to its positions (Model.fit_codes), decoded and moved onto the input, as
+    written; on the held-out shapes closer than the encoder's. Without training codes anywhere it is refused."""
+    report = json.loads((fitted / "report.json").read_text())
+    files = [data_dir / f"frame_{m:04d}.obj" for m in report["test"]]
+    out = tmp_path / "fit"
+    assert cli.main(["reconstruct", "--model", str(fitted), *map(str, files), "--out", str(out), "--fit"]) == 0
+    assert "fitting a code to each of the 3 shapes" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == sorted(f.name for f in files)
+    model = Model.load(fitted / "model.npz")
+    truth = bar.frames[report["test"]]
+    expected = model.decode(np.concatenate([model.fit_codes(f) for f in truth]))
+    expected += (truth.mean(axis=1) - expected.mean(axis=1))[:, None]
+    got = np.stack([io.load_sequence(out / f.name).frames[0] for f in files])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)   # as in the test above: float32 batches
+    assert metrics.e_rms(truth, got) < metrics.e_rms(truth, model.reconstruct(truth))
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    dataclasses.replace(model, train_codes=None).save(bare / "model.npz")
+    run_user_error(capsys, ["reconstruct", "--model", str(bare), str(files[0]), "--out", str(tmp_path / "r"),
+                            "--fit"], "codes.npy: missing")
+    assert not (tmp_path / "r").exists()                    # refused before anything was written
 
 
 def test_reconstruct_with_align_is_equivariant_under_rigid_motions(fitted, bar, tmp_path):
@@ -504,6 +606,23 @@ def test_synthesize_is_eq9_of_the_library(fitted, tmp_path):
     assert cli.main(["synthesize", "--model", str(fitted), "--weights", "0=0", "--out", str(ply), "--quiet"]) == 0
     ref = synthesis.synthesize(model, {}, codes=codes, reference=model.encode(model.rest)[0])
     np.testing.assert_array_equal(io.load_sequence(ply).frames[0], ref.positions)
+
+
+def test_synthesize_png_view(fitted, tmp_path, capsys):
+    """--view picks how the picture looks at the mesh: by default from the model's rest mesh (the bar, long along
+    x, lies across a landscape picture); an up axis stands it on end in an upright one; a bad view is one line."""
+    from PIL import Image
+
+    base = ["synthesize", "--model", str(fitted / "model.npz"), "--weights", "1=1.0", "--quiet", "--force"]
+    sizes = {}
+    for view in ("auto", "+x"):
+        png = tmp_path / f"{view}.png"
+        assert cli.main(base + ["--out", str(tmp_path / "s.obj"), "--png", str(png), "--view", view]) == 0
+        with Image.open(png) as image:
+            sizes[view] = image.size
+    long_side, short_side = cli.PICTURE_SIZE, round(0.75 * cli.PICTURE_SIZE)
+    assert sizes == {"auto": (long_side, short_side), "+x": (short_side, long_side)}
+    run_user_error(capsys, base + ["--out", str(tmp_path / "s.obj"), "--view", "diagonal"], "view must be")
 
 
 def test_synthesize_user_errors(capsys, fitted, tmp_path):
@@ -581,23 +700,6 @@ def rotation(axis, angle):
     a = axis / np.linalg.norm(axis)
     W = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(angle) * W + (1 - np.cos(angle)) * W @ W
-
-
-def test_align_recovers_rigid_motions_exactly(bar):
-    rng = np.random.default_rng(1)
-    Rs = np.stack([rotation(rng.normal(size=3), a) for a in (0.1, 2.0, 3.1, -2.5)])
-    ts = rng.normal(size=(4, 3))
-    frames = bar.frames[:4]
-    moved = np.einsum("nij,nvj->nvi", Rs, frames - bar.rest.mean(axis=0)) + ts[:, None]
-    R, t = cli.rigid_transforms(moved, bar.rest)
-    np.testing.assert_allclose(np.linalg.det(R), 1.0, rtol=1e-13)
-    np.testing.assert_allclose(cli.align(moved[:1], frames[0]), frames[:1], atol=1e-12)
-    # each frame aligned onto the rest: the same as aligning the unmoved frame (the motion is removed)
-    np.testing.assert_allclose(cli.align(moved, bar.rest), cli.align(frames, bar.rest), atol=1e-12)
-    # a mirror image is not a rotation: the best proper rotation leaves a residual
-    mirrored = bar.rest * np.array([-1.0, 1.0, 1.0])
-    R, _ = cli.rigid_transforms(mirrored[None], bar.rest)
-    assert np.linalg.det(R[0]) > 0
 
 
 def test_write_is_atomic(tmp_path, monkeypatch):
@@ -705,7 +807,7 @@ def test_a_batch_of_every_training_shape_is_allowed_and_an_infinite_rate_refused
     infinite --learning-rate is refused by the option itself, like 0 or nan."""
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "1", "--quiet", "--no-baselines",
-                     "--batch-size", "8", "--test-every", "5", "--checkpoint-every", "0"]) == 0
+                     "--batch-size", "8", "--test-every", "5", "--checkpoint-every", "0", "--encoder-only"]) == 0
     assert Model.load(out / "model.npz").settings["batch_size"] == 8
     capsys.readouterr()
     run_user_error(capsys, ["fit", str(data_dir), "-K", "2", "--out", str(tmp_path / "x"), "--learning-rate", "inf"],

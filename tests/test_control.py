@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -168,3 +170,32 @@ def test_a_basis_fitted_again_gets_a_fresh_fitter_and_fresh_training_weights(bar
     new = control.fit_linear(fresh, ctrl, target[ctrl], train_frames=bar.frames[:6], steps=20)
     np.testing.assert_allclose(again.positions, new.positions, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(again.code, new.code)
+
+
+def test_a_fit_stops_when_it_stalls_and_returns_its_lowest_iterate(bar, trained):
+    """Started at the code that decodes to the targets, the objective cannot go below its start's data term (zero)
+    plus the prior: the fit stalls and stops early, and what it returns is never above where it started."""
+    z_true = trained.train_codes[4]
+    target = trained.decode(z_true)[0]
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 20)
+    fit = control.fit_model(trained, ctrl, target[ctrl], prior=1e-6, steps=500, start=z_true)
+    assert len(fit.loss) < 500                                  # stopped after STALL iterations without a decrease
+    assert fit.loss[-control.STALL:].min() >= fit.loss[:-control.STALL].min()   # none of the last went lower
+    # the data term at the returned code, the translation eliminated, is at most the lowest objective seen
+    x = fit.positions[ctrl] - fit.positions[ctrl].mean(axis=0)
+    y = target[ctrl] - target[ctrl].mean(axis=0)
+    data = np.mean(np.sum((x - y) ** 2, axis=-1))
+    assert data <= fit.loss[0] + sum_error(3 * len(ctrl), np.abs(target).max() ** 2)
+
+
+def test_a_linear_fit_takes_the_basis_training_weights_by_default(bar):
+    """fit_linear without train_frames centres its prior on the weights the basis kept from its fit: the same fit
+    as with the training shapes given."""
+    pca = baselines.PCA().fit(bar, 4)
+    ctrl = control.farthest_point_samples(bar.rest, bar.faces, 6)
+    target = bar.frames[3][ctrl]
+    default = control.fit_linear(pca, ctrl, target, prior=1e-2)
+    given = control.fit_linear(pca, ctrl, target, prior=1e-2, train_frames=bar.frames)
+    np.testing.assert_allclose(default.code, given.code, rtol=0, atol=1e-9 * np.abs(given.code).max())
+    bare = dataclasses.replace(pca, train_weights=None)       # a basis without them: weights 0, scale 1
+    assert not np.allclose(control.fit_linear(bare, ctrl, target, prior=1e-2).code, given.code)

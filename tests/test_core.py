@@ -143,6 +143,53 @@ def test_manifold_problems_detects_each_defect():
     assert "duplicate faces" in mesh.manifold_problems(np.vstack([f, np.roll(f[:1], 1, axis=1)]), 4)
     # a degenerate face is reported as such, and only as such (not also as a repeated directed edge)
     assert mesh.manifold_problems(np.vstack([f, [[0, 0, 1]]]), 4) == ["1 faces repeat a vertex, e.g. face 4"]
+    # vertices past the last one a face uses, and no faces at all (libigl's fan test sees neither)
+    assert mesh.manifold_problems(f, 7) == ["3 vertices belong to no face, e.g. vertex 4"]
+    assert mesh.manifold_problems(np.zeros((0, 3), np.int64), 2) == ["2 vertices belong to no face, e.g. vertex 0"]
+
+
+def _rotation(axis, angle):
+    a = axis / np.linalg.norm(axis)
+    W = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * W + (1 - np.cos(angle)) * W @ W
+
+
+def test_rigid_transforms_recover_rigid_motions_exactly():
+    """A frame moved rigidly is moved back exactly (the closed form: R and t known), whatever the angle."""
+    rng = np.random.default_rng(1)
+    rest = np.asarray(trimesh.creation.icosphere(2).vertices) * [1.0, 2.0, 0.5]   # no symmetry to hide a rotation
+    frames = rest + 0.05 * rng.normal(size=(4,) + rest.shape)
+    Rs = np.stack([_rotation(rng.normal(size=3), a) for a in (0.1, 2.0, 3.1, -2.5)])
+    ts = rng.normal(size=(4, 3))
+    moved = np.einsum("nij,nvj->nvi", Rs, frames) + ts[:, None]
+    R, t = mesh.rigid_transforms(moved, frames[0])
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, rtol=1e-13)
+    np.testing.assert_allclose(R[0], Rs[0].T, atol=1e-12)                           # the inverse motion
+    np.testing.assert_allclose(t[0], -Rs[0].T @ ts[0], atol=1e-12)
+    np.testing.assert_allclose(mesh.align(moved[:1], frames[0]), frames[:1], atol=1e-12)
+    # each frame aligned onto the rest: the same as aligning the unmoved frame (the motion is removed)
+    np.testing.assert_allclose(mesh.align(moved, rest), mesh.align(frames, rest), atol=1e-12)
+    assert mesh.align(frames[0], rest).shape == (1,) + rest.shape                   # one (V, 3) shape
+
+
+def test_rigid_transforms_match_scipy_and_never_reflect():
+    """Against scipy's own least-squares rotation (Rotation.align_vectors, another algorithm) on shapes that no
+    rotation matches exactly; a mirror image gets the best proper rotation, not the reflection."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(2)
+    rest = rng.normal(size=(50, 3)) * [3.0, 2.0, 1.0]
+    frames = np.einsum("ij,vj->vi", _rotation(np.array([1.0, 2.0, 3.0]), 1.2), rest) + rng.normal(size=(3, 50, 3))
+    R, t = mesh.rigid_transforms(frames, rest)
+    for m in range(3):
+        expected, _ = Rotation.align_vectors(rest - rest.mean(0), frames[m] - frames[m].mean(0))
+        np.testing.assert_allclose(R[m], expected.as_matrix(), atol=1e-10)
+        np.testing.assert_allclose(R[m] @ frames[m].mean(0) + t[m], rest.mean(0), atol=1e-12)
+    mirrored = rest * np.array([-1.0, 1.0, 1.0])
+    R, _ = mesh.rigid_transforms(mirrored, rest)
+    assert np.linalg.det(R[0]) == pytest.approx(1.0, rel=1e-12)
+    with pytest.raises(ValueError, match="the same V"):
+        mesh.rigid_transforms(frames[:, :-1], rest)
 
 
 def test_collapsed_to_a_point_is_judged_frame_by_frame():

@@ -250,8 +250,9 @@ def test_safeguarded_recentring_moves_a_centre_exactly_when_its_penalty_does_not
 
 
 def test_deterministic(bumps):
+    """SPLOCS has no randomness (a greedy start, deterministic updates): two runs agree bit for bit."""
     a = S.splocs(bumps.frames, bumps.rest, bumps.faces, 4, n_iter=3)
-    b = S.splocs(bumps.frames, bumps.rest, bumps.faces, 4, n_iter=3, seed=123)
+    b = S.splocs(bumps.frames, bumps.rest, bumps.faces, 4, n_iter=3)
     for key in ("components", "weights", "centres", "objective", "support"):
         np.testing.assert_array_equal(a[key], b[key])
 

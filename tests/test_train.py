@@ -47,16 +47,29 @@ def test_split_every_is_the_papers_split():
         tr.split_every(10, 0)
 
 
-def test_split_random_is_seeded_and_a_partition():
-    a, b = tr.split_random(71, 36, seed=3)
-    assert len(a) == 36 and len(b) == 35 and np.array_equal(np.sort(np.r_[a, b]), np.arange(71))
-    assert np.array_equal(a, tr.split_random(71, 36, seed=3)[0])
-    assert not np.array_equal(a, tr.split_random(71, 36, seed=4)[0])
-    with pytest.raises(ValueError):
-        tr.split_random(5, 6)
-    assert tr.split_random(5, 5)[0].tolist() == [0, 1, 2, 3, 4] and not len(tr.split_random(5, 5)[1])
-    drawn = np.concatenate([tr.split_random(6, 2, seed=s)[0] for s in range(40)])
-    assert set(drawn.tolist()) == set(range(6))                 # every frame, the last one included, can be drawn
+def test_split_random_holds_out_n_test_keeps_the_reference_and_is_seeded():
+    """meshae.split_random (fit --test-random): n_test frames held out, a partition, the same per seed, the
+    reference frame never held out (any other frame can be)."""
+    assert meshae.split_random is tr.split_random
+    train, test = tr.split_random(71, n_test=35, seed=3)
+    assert len(test) == 35 and len(train) == 36 and 0 in train             # the paper's SCAPE split
+    assert np.array_equal(np.sort(np.r_[train, test]), np.arange(71)) and not set(train) & set(test)
+    assert np.array_equal(test, tr.split_random(71, n_test=35, seed=3)[1])
+    assert not np.array_equal(test, tr.split_random(71, n_test=35, seed=4)[1])
+    for seed in range(40):
+        train, test = tr.split_random(6, n_test=4, seed=seed, reference=2)
+        assert 2 in train and len(test) == 4 and train.dtype == test.dtype == np.int64
+    held = np.concatenate([tr.split_random(6, n_test=1, seed=s, reference=2)[1] for s in range(60)])
+    assert set(held.tolist()) == {0, 1, 3, 4, 5}                # every other frame, the last one included
+    held = np.concatenate([tr.split_random(6, n_test=1, seed=s, reference=None)[1] for s in range(60)])
+    assert set(held.tolist()) == set(range(6))                  # no reference among the frames: any of them
+    assert tr.split_random(5, n_test=4, reference=None)[0].size == 1
+    assert tr.split_random(5, n_test=4, reference=3)[0].tolist() == [3]
+    for n_test, reference in ((0, 0), (5, 0), (5, None), (2, 5), (2, True), (1.5, 0)):
+        with pytest.raises(ValueError, match="split_random"):
+            tr.split_random(5, n_test=n_test, reference=reference)
+    with pytest.raises(TypeError):       # the old call split_random(n, n_train) must not silently mean n_test
+        tr.split_random(71, 36)
 
 
 def test_training_lowers_the_loss_and_records_every_term(trained):

@@ -26,10 +26,10 @@ from . import (
 from .errors import MeshError
 from .model import Model
 from .sequence import MeshSequence
-from .train import fit
+from .train import fit, split_random
 
 __all__ = [
-    "MeshError", "MeshSequence", "Model", "fit",
+    "MeshError", "MeshSequence", "Model", "fit", "split_random",
     "acap", "analysis", "baselines", "config", "control", "conv", "geodesic", "io", "mesh", "metrics", "model",
     "network", "sequence", "sparsity", "synthesis", "train", "validate",
 ]

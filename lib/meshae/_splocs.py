@@ -170,7 +170,7 @@ def _unit_cube_scale(rest: np.ndarray) -> float:
 
 def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max: float = 0.7,
            sparsity: float = 2.0, rho: float = 10.0, n_iter: int = 10, n_admm: int = 10,
-           nonnegative: bool = True, recentre: str = "safeguarded", seed=None, progress: bool = False,
+           nonnegative: bool = True, recentre: str = "safeguarded", progress: bool = False,
            mesh=None) -> dict:
     """Sparse localized deformation components of an animation (Neumann et al. 2013), reference defaults.
 
@@ -192,7 +192,6 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
         to the argmax of ||C_k^i|| only where that does not raise the component's penalty; ``"reference"``
         always moves it, as the reference code does (the objective can then rise at a move); ``"fixed"``
         keeps the centres chosen at initialisation.
-    seed : unused (the method is deterministic); accepted so every baseline has the same signature.
     progress : print the objective after every outer iteration.
     mesh : (V, 3) positions on which geodesics are measured; default ``rest``. Needed when X is not
         positions (ACAP features: X (N, V, 9) and ``rest`` the identity feature).

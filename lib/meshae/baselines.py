@@ -10,6 +10,11 @@ deformation-gradient variant that shows what breaks past 180 degrees.
 ``meshae._splocs``), on vertex positions (the paper's "Neumann et al.") or on ACAP features (its "SPLOCS
 with Gao et al.").
 
+Every basis reconstructs a shape two ways: by its own map (``reconstruct``: the projection onto the components,
+least-squares weights in the basis's space) and by fitting its weights to the shape's vertex positions
+(``decode(fit_codes(frames))``: exact least squares on positions; through the ACAP solve, as
+:meth:`meshae.Model.fit_codes` does for the autoencoder, on ACAP features).
+
 Taught in notebook 09 (``09_evaluation.ipynb``).
 """
 
@@ -19,8 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _splocs, acap
+from . import _splocs, acap, control
 from .errors import MeshError
+from .model import FIT_PRIOR, FIT_STEPS
 from .validate import as_sequence, check_features, check_int
 
 SPACES = ("positions", "acap")
@@ -60,6 +66,55 @@ class _Basis:
         """The K-component reconstruction (N, V, 3) of shapes (N, V, 3) (seen or unseen)."""
         return self.decode(self.project(frames))
 
+    def fit_codes(self, frames, *, steps: int = FIT_STEPS, prior: float = FIT_PRIOR, start: str = "projection"
+                  ) -> np.ndarray:
+        """Weights W (N, K) fitted to shapes (N, V, 3) (or one (V, 3)): those whose decoded positions are closest
+        to the shape's own, the free translation eliminated; ``decode`` them.
+
+        On positions the decoded shape is linear in W: the exact least squares min ||combine(W) + t - frame||
+        over W and t, minimum-norm where components are dependent (``steps``, ``prior`` and ``start`` unused).
+        On ACAP features the positions come through the ACAP solve: :func:`meshae.control.fit_linear` with every
+        vertex a control point, as :meth:`meshae.Model.fit_codes` for the autoencoder (``prior`` relative to the
+        reference's squared size, centred on the training weights and scaled by their overall spread; ``start``:
+        ``"projection"``, the weights of :meth:`project`, or ``"mean"``, the training weights' mean).
+        """
+        self._check_fitted()
+        frames = self._check_positions(frames)
+        if self.space == "positions":
+            return self._least_squares(frames)
+        if start not in ("projection", "mean"):
+            raise ValueError(f"fit_codes: start must be 'projection' or 'mean', got {start!r}")
+        if not (prior >= 0 and np.isfinite(prior)):
+            raise ValueError(f"fit_codes: prior must be >= 0 and finite, got {prior}")
+        steps = check_int(steps, "steps")
+        rest = self._cache["rest"]
+        size2 = float(np.mean(np.sum((rest - rest.mean(axis=0)) ** 2, axis=1)))
+        every = np.arange(len(rest))
+        starts = self.project(frames) if start == "projection" else [None] * len(frames)
+        return np.stack([control.fit_linear(self, every, frame, prior=prior * size2, steps=steps, start=w0,
+                                            isotropic=True).code for frame, w0 in zip(frames, starts)])
+
+    def _least_squares(self, frames) -> np.ndarray:
+        """argmin over W and t of ||combine(W) + t - frames||, per frame, for a basis on positions."""
+        K = self.n_components
+        base = self.combine(np.zeros((1, K)))[0]                                  # (V, 3)
+        A = np.asarray(self.components, np.float64)
+        A = (A - A.mean(axis=1, keepdims=True)).reshape(K, -1).T                  # (3V, K), translations removed
+        R = frames - base
+        R = (R - R.mean(axis=1, keepdims=True)).reshape(len(frames), -1).T        # (3V, N)
+        return np.linalg.lstsq(A, R, rcond=None)[0].T
+
+    def _check_positions(self, frames) -> np.ndarray:
+        rest = self._cache["rest"]
+        frames = np.asarray(frames, np.float64)
+        if frames.ndim == 2:
+            frames = frames[None]
+        if frames.ndim != 3 or frames.shape[1:] != rest.shape:
+            raise MeshError(f"{type(self).__name__}: frames must be (N, {len(rest)}, 3) for the fitted mesh, got "
+                            f"{frames.shape}")
+        acap.check_frames(frames, len(rest))
+        return frames
+
 
 @dataclass(eq=False)
 class PCA(_Basis):
@@ -70,7 +125,8 @@ class PCA(_Basis):
     the default) or unscaled, and back to positions through the ACAP reconstruction.
 
     After :meth:`fit`: ``mean`` (V, c) and ``components`` (K, V, c) (orthonormal rows as vectors of length
-    cV, c = 3 or 9; ordered by decreasing variance), ``singular_values`` (K,). ``consistent=False`` replaces
+    cV, c = 3 or 9; ordered by decreasing variance), ``singular_values`` (K,), ``train_weights`` (N, K) (the
+    training shapes' :meth:`project` weights: where :meth:`fit_codes` centres its prior). ``consistent=False`` replaces
     the consistent rotation vectors by the principal ones (see :class:`NaiveACAP`).
     """
 
@@ -81,6 +137,7 @@ class PCA(_Basis):
     mean: np.ndarray | None = field(default=None, repr=False)
     components: np.ndarray | None = field(default=None, repr=False)
     singular_values: np.ndarray | None = field(default=None, repr=False)
+    train_weights: np.ndarray | None = field(default=None, repr=False)
     _cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self):
@@ -118,6 +175,7 @@ class PCA(_Basis):
         self.mean = mean.reshape(Y.shape[1:])
         self.components = vt[:n_components].reshape((n_components,) + Y.shape[1:])
         self.singular_values = sigma[:n_components]
+        self.train_weights = (flat - mean) @ vt[:n_components].T   # the training shapes' projections
         return self
 
     def _check_fitted(self):
@@ -125,16 +183,10 @@ class PCA(_Basis):
             raise ValueError("PCA is not fitted: call fit(data, n_components) first")
 
     def _to_space(self, frames) -> np.ndarray:
-        rest, faces = self._cache["rest"], self._cache["faces"]
-        frames = np.asarray(frames, np.float64)
-        if frames.ndim == 2:
-            frames = frames[None]
-        if frames.ndim != 3 or frames.shape[1:] != rest.shape:
-            raise MeshError(f"PCA: frames must be (N, {len(rest)}, 3) for the fitted mesh, got {frames.shape}")
-        acap.check_frames(frames, len(rest))
+        frames = self._check_positions(frames)
         if self.space == "positions":
             return frames
-        feats = self._features(rest, frames, faces)
+        feats = self._features(self._cache["rest"], frames, self._cache["faces"])
         return self._cache["scaler"].transform(feats) if self.scaled else feats
 
     def _features(self, rest, frames, faces):
@@ -193,9 +245,9 @@ class SPLOCS(_Basis):
     parameters are those of :func:`meshae._splocs.splocs` (support distances 0.1-0.7 on the mesh in a unit
     cube, sparsity 2, rho 10, 10 outer and 10 ADMM iterations).
 
-    After :meth:`fit`: ``components`` (K, V, c), ``centres`` (K,), ``objective`` (per outer iteration) and
-    ``result`` (everything :func:`meshae._splocs.splocs` returned). Unseen shapes are reconstructed with
-    unconstrained least-squares weights.
+    After :meth:`fit`: ``components`` (K, V, c), ``centres`` (K,), ``objective`` (per outer iteration),
+    ``result`` (everything :func:`meshae._splocs.splocs` returned) and ``train_weights`` (N, K) (the training
+    shapes' :meth:`project` weights). Unseen shapes are reconstructed with unconstrained least-squares weights.
     """
 
     space: str = "positions"
@@ -207,6 +259,7 @@ class SPLOCS(_Basis):
     n_admm: int = 10
     weights: str = acap.DEFAULT_WEIGHTS
     result: dict | None = field(default=None, repr=False)
+    train_weights: np.ndarray | None = field(default=None, repr=False)
     _cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self):
@@ -243,6 +296,7 @@ class SPLOCS(_Basis):
         self.result = _splocs.splocs(X, rest, seq.faces, n_components, d_min=self.d_min, d_max=self.d_max,
                                      sparsity=self.sparsity, rho=self.rho, n_iter=self.n_iter,
                                      n_admm=self.n_admm, progress=progress, mesh=seq.rest)
+        self.train_weights = _splocs.splocs_weights(self.result, X)   # unconstrained, as for unseen shapes
         return self
 
     def _check_fitted(self):
@@ -251,12 +305,7 @@ class SPLOCS(_Basis):
 
     def _to_space(self, frames, features=None):
         rest, faces = self._cache["rest"], self._cache["faces"]
-        frames = np.asarray(frames, np.float64)
-        if frames.ndim == 2:
-            frames = frames[None]
-        if frames.ndim != 3 or frames.shape[1:] != rest.shape:
-            raise MeshError(f"SPLOCS: frames must be (N, {len(rest)}, 3) for the fitted mesh, got {frames.shape}")
-        acap.check_frames(frames, len(rest))
+        frames = self._check_positions(frames)
         if self.space == "positions":
             return frames, rest
         feats = acap.features(rest, frames, faces, weights=self.weights) if features is None else features

@@ -4,9 +4,10 @@
 
     meshae fit DATA... --components K --out DIR [--steps N] [--seed S] [--layers L]
                        [--optimizer adam|lbfgs] [--init normal|pca] [--batch-size B] [--learning-rate LR]
-                       [--test-every k | --train-every k] [--align] [--reference FILE] [--no-baselines]
-                       [--splocs] [--checkpoint-every N] [--resume CHECKPOINT] [--force]
-    meshae reconstruct --model DIR/model.npz DATA... --out DIR2 [--align] [--force]
+                       [--test-every k | --train-every k | --test-random N] [--align] [--reference FILE]
+                       [--no-baselines] [--splocs] [--encoder-only] [--checkpoint-every N]
+                       [--resume CHECKPOINT] [--force]
+    meshae reconstruct --model DIR/model.npz DATA... --out DIR2 [--fit] [--align] [--force]
     meshae synthesize --model DIR/model.npz --weights 3=1.0,7=0.5 --out new.obj [--png new.png] [--force]
     meshae components --model DIR/model.npz --out DIR3 [--force]
 
@@ -21,6 +22,10 @@ Latent codes of the training shapes (Sec. 5 needs their per-dimension minimum an
 ``model.train_codes`` where the model holds them, else ``codes.npy`` saved next to ``model.npz`` by ``fit``.
 The component analysis and synthesis here use the model's reference mesh (the first file, or ``--reference``)
 as the reference shape r: Z_r = encode(reference mesh).
+
+An unseen shape is reconstructed two ways: by the encoder (``reconstruct``'s default) or from a code fitted to
+its vertex positions (``reconstruct --fit``, :meth:`meshae.Model.fit_codes`); ``fit``'s report.json gives the
+held-out shapes' E_rms and STED under both, for the autoencoder and each baseline.
 """
 
 from __future__ import annotations
@@ -56,6 +61,11 @@ OPTIMIZERS = ("adam", "lbfgs")
 INITS = ("normal", "pca")
 #: Components drawn in the gallery picture (all are written as meshes and single PNGs).
 GALLERY_SIZE = 12
+#: Long side in pixels of a single picture (synthesize --png, a component's PNG) and of one gallery panel; the
+#: short side is 3/4 of it, and the picture stands upright for an upright mesh (meshae.viz.render_mesh).
+PICTURE_SIZE, GALLERY_PANEL_SIZE = 720, 480
+#: --view choices besides an up axis such as +y (meshae.viz.check_view takes them all).
+VIEWS = ("auto", "iso", "xy", "xz", "yz", "yx", "zx", "zy")
 
 
 class UsageError(Exception):
@@ -136,7 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="meshae", description="Mesh-based autoencoders for localized deformation components "
                      "(Tan et al., AAAI 2018): train on a mesh sequence, reconstruct, synthesise, analyse.")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+    for add in (_add_fit, _add_reconstruct, _add_synthesize, _add_components):
+        add(sub)
+    return parser
 
+
+def _add_fit(sub) -> None:
     p = sub.add_parser("fit", help="train a model on a mesh sequence", description="Train the autoencoder on "
                        "DATA and write DIR/model.npz, DIR/report.json and DIR/components/ (ranked components).")
     p.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob, or mesh files (OBJ/PLY/OFF) that "
@@ -146,27 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="latent dimension K (the paper: 50)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (must not exist or "
                    "be empty, unless --force)")
-    p.add_argument("--steps", type=_positive_int, default=2000, help="optimiser steps (default 2000, the authors' "
-                   "for Adam)")
-    p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
-                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's)")
-    p.add_argument("--batch-size", type=_positive_int, metavar="B", help="Adam on B training shapes per step, "
-                   "drawn afresh at every step (seeded by --seed), instead of all of them (the authors' full batch, "
-                   "the default): a step's time grows with B, for sequences of many frames. Not with lbfgs")
-    p.add_argument("--learning-rate", type=_positive_float, metavar="LR", help="Adam's learning rate (default "
-                   "1e-3, the authors'); lbfgs takes its step lengths from its line search")
-    p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
-                   "weights) or pca (start where the network's linear part is PCA of the training features, "
-                   "squashed by the decoder's tanh; one layer only; a better start for adam on most meshes, not for "
-                   "lbfgs)")
-    p.add_argument("--seed", type=int, default=0, help="initialisation seed (default 0)")
-    p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1, the authors'; "
-                   "more layers are harder to train and generalised worse on the course's meshes)")
-    split = p.add_mutually_exclusive_group()
-    split.add_argument("--test-every", type=_positive_int, metavar="k", help="hold out every k-th shape (shapes "
-                       "k-1, 2k-1, ...) for testing; report.json gives E_rms on them")
-    split.add_argument("--train-every", type=_positive_int, metavar="k", help="train on every k-th shape "
-                       "(0, k, 2k, ...) and test on the rest: the paper's split for Swing (k = 10)")
+    _add_training_options(p)
+    _add_split_options(p)
     p.add_argument("--align", action="store_true", help="remove rigid motion first: rotate and translate each "
                    "shape onto the reference (Procrustes), as the paper does for Swing and Jumping")
     p.add_argument("--reference", type=Path, metavar="FILE", help="the reference mesh (default: the first file)")
@@ -184,21 +180,67 @@ def build_parser() -> argparse.ArgumentParser:
                    "defaults) on positions and on ACAP features with K components on the training shapes, the "
                    "sparse localized baselines of the paper's Table 1, and give their E_rms too (slower than the "
                    "PCA baselines, and more so on large meshes)")
+    p.add_argument("--encoder-only", action="store_true", help="on the held-out shapes, report only the "
+                   "reconstructions by each method's own map (the encoder, a baseline's projection), not those from "
+                   "codes fitted to the shapes' positions (an optimisation per held-out shape and method)")
+    _view_option(p)
     _common(p)
     p.set_defaults(run=cmd_fit)
 
+
+def _add_training_options(p) -> None:
+    """fit's options of the optimisation itself."""
+    p.add_argument("--steps", type=_positive_int, default=2000, help="optimiser steps (default 2000, the authors' "
+                   "for Adam)")
+    p.add_argument("--optimizer", choices=OPTIMIZERS, default="adam", help="adam (default, the authors') or "
+                   "lbfgs (L-BFGS with a line search: a lower loss in as many steps, each costing several of Adam's)")
+    p.add_argument("--batch-size", type=_positive_int, metavar="B", help="Adam on B training shapes per step, "
+                   "drawn afresh at every step (seeded by --seed), instead of all of them (the authors' full batch, "
+                   "the default): a step's time grows with B, for sequences of many frames. Not with lbfgs")
+    p.add_argument("--learning-rate", type=_positive_float, metavar="LR", help="Adam's learning rate (default "
+                   "1e-3, the authors'); lbfgs takes its step lengths from its line search")
+    p.add_argument("--init", choices=INITS, default="normal", help="normal (default, the authors' random "
+                   "weights) or pca (start where the network's linear part is PCA of the training features, "
+                   "squashed by the decoder's tanh; one layer only; a better start for adam on most meshes, not for "
+                   "lbfgs)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initialisation, of the batches and of "
+                   "--test-random's draw (default 0)")
+    p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1, the authors'; "
+                   "more layers are harder to train and generalised worse on the course's meshes)")
+
+
+def _add_split_options(p) -> None:
+    """fit's train/test splits (one at most; none: train on every shape)."""
+    split = p.add_mutually_exclusive_group()
+    split.add_argument("--test-every", type=_positive_int, metavar="k", help="hold out every k-th shape (shapes "
+                       "k-1, 2k-1, ...) for testing; report.json gives E_rms and STED on them")
+    split.add_argument("--train-every", type=_positive_int, metavar="k", help="train on every k-th shape "
+                       "(0, k, 2k, ...) and test on the rest: the paper's split for Swing (k = 10)")
+    split.add_argument("--test-random", type=_positive_int, metavar="N", help="hold out N shapes drawn at random "
+                       "(seeded by --seed; the reference mesh, when it is one of the shapes, always stays in "
+                       "training) and train on the rest: the paper's split for SCAPE (N = 35 of 71)")
+
+
+def _add_reconstruct(sub) -> None:
     p = sub.add_parser("reconstruct", help="encode and decode meshes with a trained model",
-                       description="Encode and decode each input mesh (seen in training or not) and write the "
-                       "reconstructions into DIR2 under the input file names.")
+                       description="Encode and decode each input mesh (seen in training or not; with --fit, fit its "
+                       "code instead of encoding it) and write the reconstructions into DIR2 under the input file "
+                       "names.")
     p.add_argument("--model", required=True, type=Path, help="a model.npz written by `meshae fit`")
     p.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob, or mesh files on the model's mesh")
     p.add_argument("--out", required=True, type=Path, metavar="DIR2", help="output folder")
     p.add_argument("--align", action=argparse.BooleanOptionalAction, default=None, help="align each input "
                    "rigidly onto the model's reference before encoding, and move the output back (default: as "
                    "the model was fitted, with or without --align)")
+    p.add_argument("--fit", action="store_true", help="instead of the encoder's code, fit each shape's code to its "
+                   "vertex positions (L-BFGS through the decoder and the ACAP solve, meshae.Model.fit_codes): the "
+                   "search starts from the encoder's code and keeps the closest shape it finds, at the cost of an "
+                   "optimisation per shape")
     _common(p)
     p.set_defaults(run=cmd_reconstruct)
 
+
+def _add_synthesize(sub) -> None:
     p = sub.add_parser("synthesize", help="make a new shape from weighted components (Eq. 9)",
                        description="Synthesise a shape: z_s,i = Z_r,i + (Z_ih - Z_r,i) w_i for the components "
                        "given (Eq. 9), decoded and written as a mesh.")
@@ -207,22 +249,43 @@ def build_parser() -> argparse.ArgumentParser:
                    help="latent index = weight, comma separated, e.g. 3=1.0,7=0.5 (indices as in components/)")
     p.add_argument("--out", required=True, type=Path, help="the mesh to write (.obj, .ply or .off)")
     p.add_argument("--png", type=Path, help="also render the shape to this PNG")
+    _view_option(p)
     _common(p)
     p.set_defaults(run=cmd_synthesize)
 
+
+def _add_components(sub) -> None:
     p = sub.add_parser("components", help="render the component gallery of a trained model",
                        description="Write each component's representative mesh, its strength render and a "
                        "gallery, ranked strongest first.")
     p.add_argument("--model", required=True, type=Path, help="a model.npz written by `meshae fit`")
     p.add_argument("--out", required=True, type=Path, metavar="DIR3", help="output folder")
+    _view_option(p)
     _common(p)
     p.set_defaults(run=cmd_components)
-    return parser
 
 
 def _common(p):
     p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _view_option(p):
+    p.add_argument("--view", type=_view, default="auto", metavar="VIEW", help="how the pictures look at the mesh: "
+                   "auto (default: from the reference mesh's principal axes, its longest axis up, facing its widest "
+                   "side; a longest axis along x stays across), an up axis (+y, -z, ...: that axis up, facing the "
+                   f"widest side) or a fixed view ({', '.join(VIEWS[1:])}: pyvista's, xz is x right, z up)")
+
+
+def _view(text: str) -> str:
+    """An argparse type: a --view meshae.viz accepts, kept as the text."""
+    from . import viz
+    try:
+        viz.check_view(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"view must be {', '.join(VIEWS)}, an up axis ({', '.join(viz.UP_AXES)}) "
+                                         f"or one of {', '.join(viz.VIEW_ALIASES)}, got {text!r}") from None
+    return text
 
 
 def _positive_float(text: str) -> float:
@@ -275,70 +338,18 @@ def _weights(text: str) -> dict:
 
 def cmd_fit(args) -> None:
     """``meshae fit``: load, (align), split, train, and write model, codes, report and component gallery."""
-    from . import acap, io, metrics
-    from . import train as training
+    from . import metrics
 
-    if args.init == "pca" and args.layers != 1:
-        raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
-    if args.splocs and not args.baselines:
-        raise UsageError("--splocs adds to the baselines that --no-baselines leaves out: give one of them")
-    if args.optimizer == "lbfgs" and (args.batch_size or args.learning_rate):
-        raise UsageError("--optimizer lbfgs uses every training shape and takes its step lengths from its line "
-                         f"search: drop {'--batch-size' if args.batch_size else '--learning-rate'}")
+    _check_fit_options(args)
     out = _check_fresh(args.out, args.force, allowed=_resumed_checkpoints(args.out, args.resume))
     started = time.perf_counter()
-    seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
-    try:   # the rest mesh's faces, vertices and 1-rings, checked now and named by file, not later as "rest mesh"
-        acap.rest_geometry(seq.rest, seq.faces)
-    except MeshError as err:
-        raise MeshError(f"{io.rest_file(_data_arg(args.data), rest=args.reference)}: {err}") from None
-    if args.align:
-        seq = type(seq)(seq.name, seq.faces, seq.rest, align(seq.frames, seq.rest), seq.parts)
-    n = seq.n_frames
-    if args.test_every:
-        if args.test_every > n:
-            raise UsageError(f"--test-every {args.test_every} holds out none of the {n} shapes (it holds out shapes "
-                             f"{args.test_every - 1}, {2 * args.test_every - 1}, ...)")
-        test = np.arange(args.test_every - 1, n, args.test_every, dtype=np.int64)
-        train = np.setdiff1d(np.arange(n), test)
-    elif args.train_every:
-        train, test = training.split_every(n, args.train_every)
-    else:
-        train, test = np.arange(n), np.arange(0)
-    if len(train) < 2:
-        raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
-    if args.batch_size and args.batch_size > len(train):
-        raise UsageError(f"--batch-size {args.batch_size} is more than the {len(train)} training shapes")
-    files = io.frame_files(_data_arg(args.data), rest=args.reference)
-    load_warnings = [f"meshae fit: {files[m]}: {why}; it is trained on as it is" for m, why in
-                     suspect_frames(seq.rest, seq.frames, seq.faces).items()]
-    for text in load_warnings:
-        print(f"meshae: warning: {text}", file=sys.stderr)
+    seq, fit_warnings = _load_for_fit(args)
+    train, test = _split(args, seq.n_frames)
     loaded = time.perf_counter()
-    _say(args, f"fit: {n} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held out), "
-               f"K={args.components}, {args.steps} {args.optimizer} steps from the {args.init} start")
-    checkpoints = out / CHECKPOINTS_DIR if args.checkpoint_every else None
-    if args.force:   # an earlier run's checkpoints in the folder being replaced: not this run's to resume
-        _remove_checkpoints(out / CHECKPOINTS_DIR, keep=args.resume)
-    args.training = True   # from here on, Ctrl-C leaves checkpoints to continue from (_resume_hint)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
-        model = training.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                       optimizer=args.optimizer, init=args.init, progress=not args.quiet, batch_size=args.batch_size,
-                       **({"learning_rate": args.learning_rate} if args.learning_rate else {}),
-                       checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1, keep_checkpoints=1,
-                       resume=args.resume)
-    ours = [w for w in caught if str(w.message).startswith("meshae.")]
-    final_checkpoint = training.latest_checkpoint(checkpoints) if checkpoints else None
-    if checkpoints:   # the folder keeps the latest only, the one resumed from included when it lies there
-        _remove_checkpoints(checkpoints, keep=final_checkpoint)
-    for w in caught:
-        if w not in ours:   # other libraries' warnings pass through as they would have
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    fit_warnings = load_warnings + [str(w.message) for w in ours   # suspect frames: said above, by file name
-                                    if not issubclass(w.category, SuspectFramesWarning)]
-    for text in fit_warnings[len(load_warnings):]:   # shown even with --quiet: the model may be useless
-        print(f"meshae: warning: {_one_line(text)}", file=sys.stderr)
+    _say(args, f"fit: {seq.n_frames} shapes of {seq.n_verts} vertices ({len(train)} training, {len(test)} held "
+               f"out), K={args.components}, {args.steps} {args.optimizer} steps from the {args.init} start")
+    model, training_warnings, final_checkpoint = _train(args, seq, train, out)
+    fit_warnings += training_warnings
     trained = time.perf_counter()
     # the model file remembers the alignment, so that reconstruct treats new shapes as the training shapes were
     model = dataclasses.replace(model, settings={**model.settings, "align": bool(args.align)})
@@ -352,38 +363,163 @@ def cmd_fit(args) -> None:
         fit_warnings.append(worse)
         print(f"meshae: warning: {_one_line(worse)}", file=sys.stderr)
     _save_model(model, codes, out)
-    comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet)
+    comps = _write_components(model, codes, out / COMPONENTS_DIR, args.quiet, args.view)
     written = time.perf_counter()
-    linear = _baseline_errors(seq, train, test, args.components, args.splocs) if args.baselines else None
-    report = {
+    linear, methods = (_baseline_errors(seq, train, test, args.components, args.splocs) if args.baselines
+                       else (None, {}))
+    baselined = time.perf_counter()
+    held_out = (_held_out_errors({"autoencoder": model, **methods}, seq, test, args.quiet, not args.encoder_only)
+                if len(test) else None)
+    report = {**_run_summary(args, seq, train, test, model, final_checkpoint),
+              "e_rms": error, "e_rms_mean_shape": mean_shape, "e_rms_note": E_RMS_NOTE,
+              "seconds": {"load": loaded - started, "train": trained - loaded, "baselines": baselined - written,
+                          "held_out": time.perf_counter() - baselined, "total": time.perf_counter() - started},
+              "components": [_component_summary(c) for c in comps]}
+    for key, value in (("baselines", linear), ("held_out", held_out), ("warnings", fit_warnings)):
+        if value:
+            report[key] = value
+    _write_atomic(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
+    _say_fit_results(args, error, mean_shape, comps, linear, held_out, time.perf_counter() - started)
+
+
+#: report.json's explanation of its E_rms entries.
+E_RMS_NOTE = ("1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed, in the files' units (x 1000); "
+              "e_rms_mean_shape: the same for the training shapes' mean shape taken for every shape, the error of a "
+              "model that has learnt nothing")
+
+
+def _check_fit_options(args) -> None:
+    """fit's options that contradict each other (before anything is read)."""
+    if args.init == "pca" and args.layers != 1:
+        raise UsageError(f"--init pca starts one convolution layer at the linear solution; got --layers {args.layers}")
+    if args.splocs and not args.baselines:
+        raise UsageError("--splocs adds to the baselines that --no-baselines leaves out: give one of them")
+    if args.optimizer == "lbfgs" and (args.batch_size or args.learning_rate):
+        raise UsageError("--optimizer lbfgs uses every training shape and takes its step lengths from its line "
+                         f"search: drop {'--batch-size' if args.batch_size else '--learning-rate'}")
+
+
+def _load_for_fit(args):
+    """The sequence fit trains on (aligned with --align), and the warnings about its frames (said on stderr now,
+    by file name)."""
+    from . import acap, io, mesh
+
+    seq = io.load_sequence(_data_arg(args.data), rest=args.reference)
+    try:   # the rest mesh's faces, vertices and 1-rings, checked now and named by file, not later as "rest mesh"
+        acap.rest_geometry(seq.rest, seq.faces)
+    except MeshError as err:
+        raise MeshError(f"{io.rest_file(_data_arg(args.data), rest=args.reference)}: {err}") from None
+    if args.align:
+        seq = type(seq)(seq.name, seq.faces, seq.rest, mesh.align(seq.frames, seq.rest), seq.parts)
+    files = io.frame_files(_data_arg(args.data), rest=args.reference)
+    said = [f"meshae fit: {files[m]}: {why}; it is trained on as it is" for m, why in
+            suspect_frames(seq.rest, seq.frames, seq.faces).items()]
+    for text in said:
+        print(f"meshae: warning: {text}", file=sys.stderr)
+    return seq, said
+
+
+def _reference_index(args) -> int | None:
+    """Which of the frame files is the reference mesh (None: a rest file that is not a frame)."""
+    from . import io
+
+    files = io.frame_files(_data_arg(args.data), rest=args.reference)
+    reference = io.rest_file(_data_arg(args.data), rest=args.reference)
+    return next((i for i, f in enumerate(files) if os.path.samefile(f, reference)), None)
+
+
+def _split(args, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) shape indices from --test-every, --train-every or --test-random (none: train on all)."""
+    from . import train as training
+
+    if args.test_every:
+        if args.test_every > n:
+            raise UsageError(f"--test-every {args.test_every} holds out none of the {n} shapes (it holds out shapes "
+                             f"{args.test_every - 1}, {2 * args.test_every - 1}, ...)")
+        test = np.arange(args.test_every - 1, n, args.test_every, dtype=np.int64)
+        train = np.setdiff1d(np.arange(n), test)
+    elif args.train_every:
+        train, test = training.split_every(n, args.train_every)
+    elif args.test_random:
+        if args.test_random > n - 2:
+            raise UsageError(f"--test-random {args.test_random} leaves {max(n - args.test_random, 0)} of the {n} "
+                             "shapes for training; fit needs at least 2")
+        train, test = training.split_random(n, n_test=args.test_random, seed=args.seed,
+                                            reference=_reference_index(args))
+    else:
+        train, test = np.arange(n), np.arange(0)
+    if len(train) < 2:
+        raise ValueError(f"only {len(train)} of the {n} shapes are left for training; fit needs at least 2")
+    if args.batch_size and args.batch_size > len(train):
+        raise UsageError(f"--batch-size {args.batch_size} is more than the {len(train)} training shapes")
+    return train, test
+
+
+def _train(args, seq, train, out: Path):
+    """Train on ``seq``'s shapes ``train`` with checkpoints in ``out``: (model, the library's warnings as text,
+    the checkpoint kept)."""
+    from . import train as training
+
+    checkpoints = out / CHECKPOINTS_DIR if args.checkpoint_every else None
+    if args.force:   # an earlier run's checkpoints in the folder being replaced: not this run's to resume
+        _remove_checkpoints(out / CHECKPOINTS_DIR, keep=args.resume)
+    args.training = True   # from here on, Ctrl-C leaves checkpoints to continue from (_resume_hint)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        model = training.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
+                             optimizer=args.optimizer, init=args.init, progress=not args.quiet,
+                             batch_size=args.batch_size,
+                             **({"learning_rate": args.learning_rate} if args.learning_rate else {}),
+                             checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1,
+                             keep_checkpoints=1, resume=args.resume)
+    ours = [w for w in caught if str(w.message).startswith("meshae.")]
+    final_checkpoint = training.latest_checkpoint(checkpoints) if checkpoints else None
+    if checkpoints:   # the folder keeps the latest only, the one resumed from included when it lies there
+        _remove_checkpoints(checkpoints, keep=final_checkpoint)
+    for w in caught:
+        if w not in ours:   # other libraries' warnings pass through as they would have
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    said = [str(w.message) for w in ours   # suspect frames: said when loading, by file name
+            if not issubclass(w.category, SuspectFramesWarning)]
+    for text in said:   # shown even with --quiet: the model may be useless
+        print(f"meshae: warning: {_one_line(text)}", file=sys.stderr)
+    return model, said, final_checkpoint
+
+
+def _run_summary(args, seq, train, test, model, final_checkpoint) -> dict:
+    """report.json's description of the run: data, split, settings, loss, checkpoints."""
+    return {
         "data": [str(d) for d in args.data], "name": seq.name, "n_verts": seq.n_verts, "n_faces": seq.n_faces,
-        "n_shapes": n, "train": train.tolist(), "test": test.tolist(), "align": bool(args.align),
+        "n_shapes": seq.n_frames, "train": train.tolist(), "test": test.tolist(), "align": bool(args.align),
+        "split": _split_name(args),
         "reference": str(args.reference) if args.reference else "first file (or the folder's rest file)",
         "settings": model.settings,
         "loss": {k: {"first": float(v[0]), "last": float(v[-1]), "min": float(np.min(v))}
                  for k, v in model.history.items() if len(v)},
         "resumed_from": str(args.resume) if args.resume else None,
         "checkpoint": str(final_checkpoint) if final_checkpoint else None,
-        "e_rms": error, "e_rms_mean_shape": mean_shape,
-        "e_rms_note": "1000 ||A - A'||_F / sqrt(3 N V), each shape's translation removed, in the files' units "
-                      "(x 1000); e_rms_mean_shape: the same for the training shapes' mean shape taken for every shape, "
-                      "the error of a model that has learnt nothing",
-        "seconds": {"load": loaded - started, "train": trained - loaded, "baselines": time.perf_counter() - written,
-                    "total": time.perf_counter() - started},
-        "components": [_component_summary(c) for c in comps],
     }
-    if linear is not None:
-        report["baselines"] = linear
-    if fit_warnings:
-        report["warnings"] = fit_warnings
-    _write_atomic(out / REPORT_FILE, (json.dumps(report, indent=1) + "\n").encode())
+
+
+def _split_name(args) -> str:
+    if args.test_random:
+        return f"--test-random {args.test_random} --seed {args.seed}"
+    for option in ("test_every", "train_every"):
+        if getattr(args, option):
+            return f"--{option.replace('_', '-')} {getattr(args, option)}"
+    return "none: every shape trained on"
+
+
+def _say_fit_results(args, error, mean_shape, comps, linear, held_out, seconds: float) -> None:
+    """fit's last lines: E_rms of the model, the mean shape and the baselines; what was written."""
+    out = args.out
     test_text = f", held out {error['test']:.3f}" if "test" in error else ""
     dead = sum(c.distance == 0 for c in comps)
     dead_text = f" ({dead} do nothing: their latent never moves)" if dead else ""
     _say(args, f"fit: E_rms training {error['train']:.3f}{test_text} (the mean shape: {mean_shape['train']:.3f}"
                f"{', held out ' + format(mean_shape['test'], '.3f') if 'test' in mean_shape else ''}; in the files' "
                f"units x 1000); wrote {out / MODEL_FILE}, {out / REPORT_FILE} and {len(comps)} components{dead_text} "
-               f"in {out / COMPONENTS_DIR} ({time.perf_counter() - started:.1f} s)")
+               f"in {out / COMPONENTS_DIR} ({seconds:.1f} s)")
     if linear is not None:
         split, which = ("test", "held out") if "test" in error else ("train", "training")
         _say(args, f"fit: linear baselines at K={linear['n_components']}, E_rms {which}: PCA on positions "
@@ -392,6 +528,10 @@ def cmd_fit(args) -> None:
             _say(args, f"fit: SPLOCS at K={linear['splocs_components']}, E_rms {which}: on positions "
                        f"{linear['splocs_positions'][split]:.3f}, on ACAP features "
                        f"{linear['splocs_acap'][split]:.3f}")
+    if held_out is not None and not args.encoder_only:
+        _say(args, "fit: held out, E_rms encoded / fitted: " + ", ".join(
+            f"{METHOD_NAMES[name]} {r['encoded']['e_rms']:.3f} / {r['fitted']['e_rms']:.3f}"
+            for name, r in held_out.items() if name in METHOD_NAMES))
 
 
 def _worse_than_mean_shape(model_error: float, mean_shape_error: float) -> str | None:
@@ -416,12 +556,12 @@ def _mean_shape_errors(seq, train, test) -> dict:
     return out
 
 
-def _baseline_errors(seq, train, test, n_components: int, splocs: bool = False) -> dict:
+def _baseline_errors(seq, train, test, n_components: int, splocs: bool = False) -> tuple[dict, dict]:
     """E_rms of PCA on positions and PCA on scaled ACAP features fitted on the training shapes, at the model's K
     (at most the number of training shapes, as many directions as exist): the linear bases the course compares
     the autoencoder with (notebook 06's quality table), on the user's own data. With ``splocs``, also SPLOCS on
     positions and on ACAP features with the model's K (a sparse dictionary may have more components than shapes):
-    the paper's own baselines (notebook 09)."""
+    the paper's own baselines (notebook 09). Returns the report's entry and the fitted methods by name."""
     from . import baselines
 
     k = min(n_components, len(train))
@@ -434,9 +574,10 @@ def _baseline_errors(seq, train, test, n_components: int, splocs: bool = False) 
                               "shapes; unseen shapes by least-squares weights")
         methods += [("splocs_positions", baselines.SPLOCS(space="positions"), n_components),
                     ("splocs_acap", baselines.SPLOCS(space="acap"), n_components)]
-    for name, method, n in methods:
-        out[name] = _method_errors(method.fit(seq.subset(train), n), seq, train, test)
-    return out
+    fitted = {name: method.fit(seq.subset(train), n) for name, method, n in methods}
+    for name, method in fitted.items():
+        out[name] = _method_errors(method, seq, train, test)
+    return out, fitted
 
 
 def _method_errors(method, seq, train, test) -> dict:
@@ -448,11 +589,47 @@ def _method_errors(method, seq, train, test) -> dict:
     return out
 
 
+#: The methods of report.json's ``held_out``, as fit's last line names them.
+METHOD_NAMES = {"autoencoder": "autoencoder", "pca_positions": "PCA on positions", "pca_acap": "PCA on ACAP "
+                "features", "splocs_positions": "SPLOCS on positions", "splocs_acap": "SPLOCS on ACAP features"}
+#: report.json's explanation of its ``held_out`` entry.
+HELD_OUT_NOTE = ("each method on the held-out shapes under two protocols: encoded, the method's own map from a shape "
+                 "to its code (the autoencoder's encoder, a linear basis's projection: e_rms and baselines above); "
+                 "fitted, the code fitted to the shape's vertex positions (meshae.Model.fit_codes and the baselines' "
+                 "fit_codes). e_rms as above; sted: STED (meshae.metrics.sted) of the held-out shapes taken as one "
+                 "sequence in file order, each reconstruction first moved onto its shape's centroid (the "
+                 "reconstruction's translation is free), null for a single held-out shape")
+
+
+def _held_out_errors(methods: dict, seq, test, quiet: bool, fit: bool = True) -> dict:
+    """report.json's ``held_out``: E_rms and STED of each method (by :data:`METHOD_NAMES` name) on the shapes
+    ``test``, reconstructed by its own map and (``fit``) from codes fitted to the shapes (:data:`HELD_OUT_NOTE`)."""
+    truth = seq.frames[test]
+    out = {"note": HELD_OUT_NOTE + ("" if fit else "; fitted left out (--encoder-only)")}
+    for name, method in methods.items():
+        out[name] = {"encoded": _errors(truth, method.reconstruct(truth), seq.faces)}
+        if fit:
+            codes = [method.fit_codes(frame) for frame in _progress(truth, f"fitting {METHOD_NAMES[name]}", quiet)]
+            out[name]["fitted"] = _errors(truth, method.decode(np.concatenate(codes)), seq.faces)
+    return out
+
+
+def _errors(truth, approx, faces) -> dict:
+    from . import metrics
+
+    placed = approx + (truth.mean(axis=1) - approx.mean(axis=1))[:, None]
+    return {"e_rms": metrics.e_rms(truth, approx),
+            "sted": metrics.sted(truth, placed, faces) if len(truth) > 1 else None}
+
+
 def cmd_reconstruct(args) -> None:
-    """``meshae reconstruct``: decode(encode(mesh)) for each input, written under the input's file name."""
-    from . import io
+    """``meshae reconstruct``: decode(encode(mesh)) for each input (with --fit: decode(fit_codes(mesh))), written
+    under the input's file name."""
+    from . import io, mesh
 
     model = _load_model(args.model)
+    if args.fit and getattr(model, "train_codes", None) is None:   # the fit's prior: from codes.npy, checked now
+        model = dataclasses.replace(model, train_codes=_load_codes(model, args.model))
     paths = _input_files(args.data)
     names = [p.name for p in paths]
     if len(set(names)) != len(names):
@@ -468,9 +645,9 @@ def cmd_reconstruct(args) -> None:
     if args.align is None:
         args.align = aligned
     if args.align:
-        rotation, shift = rigid_transforms(frames, model.rest)
+        rotation, shift = mesh.rigid_transforms(frames, model.rest)
         frames = np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
-    recon = model.reconstruct(frames)
+    recon = model.decode(_fitted_codes(model, args, frames) if args.fit else model.encode(frames))
     recon += (frames.mean(axis=1) - recon.mean(axis=1))[:, None]   # the decode's free translation: the input's
     if args.align:   # back to where the inputs were
         recon = np.einsum("nji,nvj->nvi", rotation, recon - shift[:, None])
@@ -499,7 +676,9 @@ def cmd_synthesize(args) -> None:
     if args.png:
         from . import viz
         title = ", ".join(f"{i}={w:g}" for i, w in shape.weights.items())
-        _write_atomic(args.png, viz.render_mesh(shape.positions, model.faces, title=f"synthesised: {title}").png)
+        figure = viz.render_mesh(shape.positions, model.faces, title=f"synthesised: {title}", view=args.view,
+                                 view_from=model.rest, window_size=PICTURE_SIZE)
+        _write_atomic(args.png, figure.png)
     _say(args, f"synthesize: wrote {', '.join(map(str, targets))}")
 
 
@@ -516,42 +695,26 @@ def cmd_components(args) -> None:
             raise FileExistsError(f"{out} holds mesh files that are not components ({', '.join(others[:3])}"
                                   f"{', ...' if len(others) > 3 else ''}); loaded as a sequence, the folder would take "
                                   "the components for frames: write them to another folder")
-    comps = _write_components(model, codes, out, args.quiet)
+    comps = _write_components(model, codes, out, args.quiet, args.view)
     _say(args, f"components: wrote {len(comps)} components to {out}")
 
 
 # --- pieces ------------------------------------------------------------------------------------------------
 
-def align(frames: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Each frame (N, V, 3) rigidly moved onto ``reference`` (V, 3): the rotation and translation minimising
-    sum_i ||R p_i + t - q_i||^2 (orthogonal Procrustes / Kabsch, proper rotations only)."""
-    rotation, shift = rigid_transforms(frames, reference)
-    return np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
-
-
-def rigid_transforms(frames: np.ndarray, reference: np.ndarray):
-    """(R (N, 3, 3), t (N, 3)) with R frame_m + t closest to ``reference`` in least squares (Kabsch)."""
-    frames = np.asarray(frames, np.float64)
-    reference = np.asarray(reference, np.float64)
-    p_mean, q_mean = frames.mean(axis=1), reference.mean(axis=0)
-    H = np.einsum("nvi,vj->nij", frames - p_mean[:, None], reference - q_mean)   # sum_v p_v q_v^T
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", U, Vt)))
-    d[d == 0] = 1.0
-    D = np.zeros_like(H)
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = np.einsum("nji,njk,nlk->nil", Vt, D, U)   # V D U^T
-    return R, q_mean - np.einsum("nij,nj->ni", R, p_mean)
+def _fitted_codes(model, args, frames) -> np.ndarray:
+    """reconstruct --fit: each shape's code fitted to its positions (one progress step per shape)."""
+    _say(args, f"reconstruct: fitting a code to each of the {len(frames)} shapes (--fit)")
+    return np.concatenate([model.fit_codes(f) for f in _progress(frames, "fitting codes", args.quiet)])
 
 
 def _reference_code(model) -> np.ndarray:
     return model.encode(model.rest)[0]
 
 
-def _write_components(model, codes, folder: Path, quiet: bool):
+def _write_components(model, codes, folder: Path, quiet: bool, view="auto"):
     """components(model) around the reference mesh, written to ``folder``: per rank ``rankNN_dimI.obj`` and
-    ``.png`` (strength heat map), ``gallery.png`` (the strongest :data:`GALLERY_SIZE`) and ``components.json``."""
+    ``.png`` (strength heat map), ``gallery.png`` (the strongest :data:`GALLERY_SIZE`) and ``components.json``.
+    Every picture is taken along ``view`` (--view), chosen from the reference mesh, so all from one side."""
     from . import analysis, viz
 
     comps = analysis.components(model, reference=_reference_code(model), codes=codes)
@@ -564,12 +727,14 @@ def _write_components(model, codes, folder: Path, quiet: bool):
         written |= {f"{stem}.obj", f"{stem}.png"}
         _write_mesh(folder / f"{stem}.obj", c.positions, model.faces)
         figure = viz.render_mesh(c.positions, model.faces, c.strength, clim=(0.0, top), scalar_bar_title="strength",
-                                 title=f"rank {c.rank}: latent {c.index} ({c.extreme}), distance {c.distance:.3g}")
+                                 title=f"rank {c.rank}: latent {c.index} ({c.extreme}), distance {c.distance:.3g}",
+                                 view=view, view_from=model.rest, window_size=PICTURE_SIZE)
         _write_atomic(folder / f"{stem}.png", figure.png)
     shown = comps[:GALLERY_SIZE]
     grid = viz.render_grid([c.positions for c in shown], model.faces, [c.strength for c in shown],
                            titles=[f"#{c.rank}: latent {c.index}" for c in shown], clim=(0.0, top),
-                           scalar_bar_title="strength", ncols=min(4, len(shown)))
+                           scalar_bar_title="strength", ncols=min(4, len(shown)), view=view, view_from=model.rest,
+                           window_size=GALLERY_PANEL_SIZE)
     _write_atomic(folder / "gallery.png", grid.png)
     _write_atomic(folder / "components.json",
                   (json.dumps([_component_summary(c) for c in comps], indent=1) + "\n").encode())
@@ -754,4 +919,4 @@ def _say(args, text: str) -> None:
         print(text, file=sys.stderr)
 
 
-__all__ = ["align", "build_parser", "main", "rigid_transforms"]
+__all__ = ["build_parser", "main"]

@@ -34,12 +34,15 @@ from jax.experimental import sparse as jsparse
 
 from . import acap, geodesic
 from .errors import MeshError
-from .model import Model
 from .network import decode_scaled
 
 #: Control points are padded (and masked) to a multiple of this many, so that one compiled L-BFGS iteration
 #: serves every count up to it.
 PAD = 64
+#: A fit stops after this many L-BFGS iterations in a row without a decrease of the objective (in its float32
+#: arithmetic): the line search has stopped finding lower values, and each further iteration costs its most
+#: evaluations. It returns the lowest iterate it evaluated.
+STALL = 3
 
 # Compiled fitters and training weights, per model or fitted basis: kept here, not on the objects, and dropped
 # when the object is garbage collected or (a basis) fitted again, which replaces its components array.
@@ -131,8 +134,8 @@ def positions_function(solver: acap.ReconstructionSolver):
 @dataclass(frozen=True)
 class ControlFit:
     """Result of a control-point fit (:func:`code_fitter`): ``code`` (K,), ``positions`` (V, 3) (translated
-    onto the targets), ``loss`` per iteration, ``control_error`` (RMS distance at the control points, in the
-    data's units), ``seconds``."""
+    onto the targets), ``loss`` per iteration (the objective before each update), ``control_error`` (RMS
+    distance at the control points, in the data's units), ``seconds``."""
 
     code: np.ndarray
     positions: np.ndarray
@@ -142,13 +145,14 @@ class ControlFit:
 
 
 def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
-    """A function ``fit(control, targets, code_mean=None, code_std=None, steps=60) -> ControlFit`` that finds
-    the code whose decoded shape meets the targets at the control vertices (the module's objective).
+    """A function ``fit(control, targets, code_mean=None, code_std=None, steps=60, start=None) -> ControlFit``
+    that finds the code whose decoded shape meets the targets at the control vertices (the module's objective).
 
     ``features_of(code (K,)) -> (V, 9)`` unscaled features in JAX (a decoder, or a linear basis in feature space);
     ``positions_of`` from :func:`positions_function`. In ``fit``: ``control`` (C,) vertex indices, ``targets``
-    (C, 3); ``code_mean``, ``code_std`` (K,) of the training codes (the start and the prior's scale; default 0
-    and 1). L-BFGS (optax, zoom line search) for ``steps`` iterations, one jit-compiled iteration reused for
+    (C, 3); ``code_mean``, ``code_std`` (K,) of the training codes (the prior's centre and scale; default 0
+    and 1); ``start`` (K,) the code to start from (default ``code_mean``). L-BFGS (optax, zoom line search) for
+    at most ``steps`` iterations (fewer when it stalls, :data:`STALL`), one jit-compiled iteration reused for
     every fit with up to :data:`PAD` control points (more: one compilation per multiple of it).
     """
     def objective(u, mean, std, idx, y, mask):
@@ -169,8 +173,9 @@ def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
         return optax.apply_updates(u, updates), state, value
 
     decode = jax.jit(lambda u, mean, std: positions_of(features_of(mean + std * u)))
+    value_at = jax.jit(objective)
 
-    def fit(control, targets, code_mean=None, code_std=None, steps: int = 60) -> ControlFit:
+    def fit(control, targets, code_mean=None, code_std=None, steps: int = 60, start=None) -> ControlFit:
         control = np.asarray(control, np.int64)
         targets = np.asarray(targets, np.float64)
         if targets.shape != (len(control), 3) or not np.isfinite(targets).all():
@@ -185,12 +190,23 @@ def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
         y = jnp.asarray(np.pad(targets, ((0, size - len(control)), (0, 0))), jnp.float32)
         mask = jnp.asarray(np.arange(size) < len(control), jnp.float32)
         started = time.perf_counter()
-        u = jnp.zeros(n_code, jnp.float32)
-        state = opt.init(u)
-        history = []
+        u = (jnp.zeros(n_code, jnp.float32) if start is None
+             else (jnp.asarray(start, jnp.float32).reshape(n_code) - mean) / std)
+        # optax's initial state has weakly typed scalars, its updates strongly typed ones: cast them, or the second
+        # iteration compiles the whole L-BFGS step again
+        state = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf, leaf.dtype), opt.init(u))
+        history, best, stalled = [], (np.inf, u), 0
         for _ in range(steps):
-            u, state, value = iteration(u, state, mean, std, idx, y, mask)
-            history.append(value)
+            new, state, value = iteration(u, state, mean, std, idx, y, mask)
+            history.append(float(value))               # the objective at u, before the update
+            best, stalled = ((history[-1], u), 0) if history[-1] < best[0] else (best, stalled + 1)
+            if stalled == STALL:
+                break
+            u = new
+        else:                                          # every step ran: the last update is not evaluated yet
+            last = float(value_at(u, mean, std, idx, y, mask))
+            best = (last, u) if last < best[0] else best
+        u = best[1]
         code = np.asarray(mean + std * u, np.float64)
         x = np.asarray(decode(u, mean, std), np.float64)
         x += (targets - x[control]).mean(axis=0)
@@ -214,24 +230,45 @@ def model_features_function(model):
     return features
 
 
-def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60) -> ControlFit:
-    """:func:`code_fitter` for an autoencoder: its decoder, solver, and training codes (start and prior)."""
+def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60, start=None,
+              isotropic: bool = False) -> ControlFit:
+    """:func:`code_fitter` for an autoencoder: its decoder, solver, and training codes (the prior's centre and
+    scale, and the start unless ``start`` (K,) gives one).
+
+    ``isotropic``: scale the prior by the training codes' overall spread (the RMS of their standard deviations)
+    in every direction, not by each code's own. For fits the targets determine (every vertex a control point,
+    :meth:`meshae.Model.fit_codes`), where the prior only steadies what the shape leaves undetermined: a direction
+    the training codes hardly moved along (a PCA basis with as many components as training shapes has one with
+    none) must not be held at the training mean by a prior divided by that tiny spread."""
     codes = getattr(model, "train_codes", None)
     if codes is None:
         raise MeshError("this model holds no training codes (model.train_codes); the control-point fit starts "
                         "from their mean")
     fitter = _memo(model, ("control_fitter", prior), lambda: code_fitter(
         model_features_function(model), model.n_components, positions_function(model.solver()), prior=prior))
-    return fitter(control, targets, codes.mean(axis=0), codes.std(axis=0), steps)
+    return fitter(control, targets, codes.mean(axis=0), _spread(codes, isotropic), steps, start)
 
 
-def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e-3, steps: int = 60) -> ControlFit:
+def _spread(codes, isotropic: bool) -> np.ndarray:
+    """The prior's scale per code (K,): the training codes' standard deviations, or (isotropic) their RMS in every
+    direction (1 where the codes do not vary at all)."""
+    std = codes.std(axis=0)
+    if not isotropic:
+        return np.maximum(std, 1e-6)
+    rms = float(np.sqrt(np.mean(std ** 2)))
+    return np.full(codes.shape[1], rms if rms > 0 else 1.0)
+
+
+def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e-3, steps: int = 60,
+               start=None, isotropic: bool = False) -> ControlFit:
     """Control-point fit for a fitted baseline of :mod:`meshae.baselines` (PCA, SPLOCS, NaiveACAP).
 
     On positions the problem is linear: regularised least squares for the weights (the translation eliminated
     as above), solved exactly. On ACAP features the weights map linearly to features but not to positions, so
     the same differentiable solve as for the autoencoder is used. ``train_frames`` (N, V, 3): the training
-    shapes, whose weights give the start and the prior's scale (default: weights 0, scale 1).
+    shapes, whose weights give the start and the prior's scale (default: the basis's own ``train_weights``,
+    kept by its ``fit``; weights 0 and scale 1 for a basis without them); ``start`` (K,): the weights the
+    iterative fit starts from (default: the training weights' mean); ``isotropic`` as for :func:`fit_model`.
     """
     control = np.asarray(control, np.int64)
     targets = np.asarray(targets, np.float64)
@@ -243,8 +280,10 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
         if cached is None or cached[0] is not train_frames:
             cached = entries["control_train_weights"] = (train_frames, method.project(train_frames))
         W_train = cached[1]
+    elif getattr(method, "train_weights", None) is not None:
+        W_train = method.train_weights
     mean = np.zeros(K) if W_train is None else W_train.mean(axis=0)
-    std = np.ones(K) if W_train is None else np.maximum(W_train.std(axis=0), 1e-6)
+    std = np.ones(K) if W_train is None else _spread(W_train, isotropic)
     if method.space == "positions":
         started = time.perf_counter()
         base = method.combine(mean[None])[0]                                   # (V, 3) at the mean weights
@@ -263,7 +302,7 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
         return ControlFit(w, x, np.array([]), error, time.perf_counter() - started)
     fitter = _memo(method, ("control_fitter", prior), lambda: code_fitter(
         _affine_features(method), K, positions_function(method.solver()), prior=prior))
-    return fitter(control, targets, mean, std, steps)
+    return fitter(control, targets, mean, std, steps, start)
 
 
 def _affine_features(method):
@@ -283,7 +322,7 @@ def _affine_features(method):
 def _entries(owner) -> dict:
     """``owner``'s memo, emptied when what it was computed from changed: a model's parameters (replaced, not
     mutated, by training) or a basis's components (replaced by every ``fit``)."""
-    state = owner.params if isinstance(owner, Model) else owner.components
+    state = owner.params if hasattr(owner, "params") else owner.components   # a Model's components are rebuilt
     entry = _MEMO.get(owner)
     if entry is None or entry[0] is not state:
         entry = _MEMO[owner] = (state, {})

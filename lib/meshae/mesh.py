@@ -1,14 +1,17 @@
-"""Connectivity of a triangle mesh: edges, 1-rings, components, manifoldness.
+"""Connectivity of a triangle mesh: edges, 1-rings, components, manifoldness; and rigid alignment of shapes.
 
-Everything here depends only on the face list, so it is computed once per
+The connectivity depends only on the face list, so it is computed once per
 dataset and shared by every frame. Vectorised with numpy/scipy sparse matrices;
-no Python loop over vertices.
+no Python loop over vertices. :func:`rigid_transforms` and :func:`align` remove
+each shape's rigid motion relative to a reference (orthogonal Procrustes), as the
+paper does for Swing and Jumping before training.
 
 Taught in notebooks 00, 01 (``00_datasets.ipynb``, ``01_deformation_gradient.ipynb``).
 """
 
 from __future__ import annotations
 
+import igl
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
@@ -82,24 +85,47 @@ def manifold_problems(faces: np.ndarray, n_verts: int) -> list[str]:
     used[faces.ravel()] = True
     if not used.all():
         problems.append(f"{int((~used).sum())} vertices belong to no face, e.g. vertex {int(np.argmin(used))}")
-    # A manifold vertex's incident faces form one fan: the faces around v, linked
-    # when they share an edge through v, are connected. Count components per vertex.
-    n_faces = len(faces)
-    corner_vert = faces.ravel()
-    # "wedges": (vertex, opposite edge endpoint) pairs; faces around v sharing edge (v, w) are linked.
-    nxt = faces[:, [1, 2, 0]].ravel()
-    prv = faces[:, [2, 0, 1]].ravel()
-    keys = np.concatenate([corner_vert * n_verts + nxt, corner_vert * n_verts + prv])
-    owners = np.concatenate([np.arange(3 * n_faces), np.arange(3 * n_faces)])
-    order = np.argsort(keys, kind="stable")
-    keys, owners = keys[order], owners[order]
-    same = keys[1:] == keys[:-1]
-    links = sp.coo_matrix((np.ones(int(same.sum())), (owners[:-1][same], owners[1:][same])),
-                          shape=(3 * n_faces, 3 * n_faces))
-    _, corner_label = connected_components(links, directed=False)
-    fans = np.unique(np.c_[corner_vert, corner_label], axis=0)
-    fans_per_vertex = np.bincount(fans[:, 0], minlength=n_verts)
-    bad = np.flatnonzero(fans_per_vertex > 1)
+    # A manifold vertex's incident faces form one fan (libigl's vertex-manifold test: the faces around each vertex
+    # are one edge-connected component). Unused vertices were reported above; igl sizes its answer by the largest
+    # index used and fails on an empty face list.
+    fans = np.ones(n_verts, bool)
+    if len(faces):
+        fans[: faces.max() + 1] = igl.is_vertex_manifold(np.ascontiguousarray(faces))
+    bad = np.flatnonzero(~fans & used)
     if len(bad):
         problems.append(f"{len(bad)} non-manifold vertices (1-ring is not a single fan), e.g. vertex {int(bad[0])}")
     return problems
+
+
+def rigid_transforms(frames, reference) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid motion of each frame onto ``reference``: rotations R (N, 3, 3) and translations t (N, 3) with
+    R p + t closest to the reference in least squares, sum_i ||R p_i + t - q_i||^2 over the vertices.
+
+    Orthogonal Procrustes (Kabsch): t moves the centroids together and R = V D U^T from the SVD U S V^T of
+    sum_i p_i q_i^T (both centred), with D = diag(1, 1, det(V U^T)) so that R is a proper rotation (a mirror
+    image is never "aligned" by a reflection). ``frames`` (N, V, 3) or one (V, 3) shape; ``reference`` (V, 3).
+    """
+    frames = np.asarray(frames, np.float64)
+    reference = np.asarray(reference, np.float64)
+    if frames.ndim == 2:
+        frames = frames[None]
+    if reference.ndim != 2 or reference.shape[1] != 3 or frames.ndim != 3 or frames.shape[1:] != reference.shape:
+        raise ValueError(f"rigid_transforms needs frames (N, V, 3) and a reference (V, 3) of the same V, got "
+                         f"{frames.shape} and {reference.shape}")
+    p_mean, q_mean = frames.mean(axis=1), reference.mean(axis=0)
+    H = np.einsum("nvi,vj->nij", frames - p_mean[:, None], reference - q_mean)   # sum_v p_v q_v^T
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("nij,njk->nik", U, Vt)))
+    d[d == 0] = 1.0
+    D = np.zeros_like(H)
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.einsum("nji,njk,nlk->nil", Vt, D, U)   # V D U^T
+    return R, q_mean - np.einsum("nij,nj->ni", R, p_mean)
+
+
+def align(frames, reference) -> np.ndarray:
+    """Each frame (N, V, 3) moved by its :func:`rigid_transforms` onto ``reference`` (V, 3): (N, V, 3)."""
+    rotation, shift = rigid_transforms(frames, reference)
+    frames = np.asarray(frames, np.float64)
+    return np.einsum("nij,nvj->nvi", rotation, frames.reshape(-1, *frames.shape[-2:])) + shift[:, None]

@@ -3,8 +3,10 @@
 A :class:`Model` holds what :func:`meshae.fit` trained on one reference mesh: the parameters of the network
 (:mod:`meshae.network`, Eqs. 1-3), the feature scaler and the loss history. ``encode(frames) -> (N, K)`` latent
 codes, ``decode(Z) -> (N, V, 3)`` vertex positions (through the feature scaler and one cached
-:func:`meshae.acap.reconstruction_solver`), and ``save``/``load`` as one ``.npz`` (a training checkpoint is such a
-file too, with the optimiser state added).
+:func:`meshae.acap.reconstruction_solver`), ``fit_codes(frames) -> (N, K)`` the codes whose decoded shapes come
+closest to the frames (a search through the decoder and the solve, :mod:`meshae.control`, where ``encode`` is one
+pass), and ``save``/``load`` as one ``.npz`` (a training checkpoint is such a file too, with the optimiser state
+added).
 
 Taught in notebook 06 (``06_training.ipynb``).
 """
@@ -21,14 +23,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import acap, conv, io
+from . import acap, control, conv, io
 from .errors import MeshError
 from .network import MU, decode_scaled, encode_scaled
 from .sequence import MeshSequence
-from .validate import check_features, check_frames
+from .validate import check_features, check_frames, check_int
 
 #: File format tag stored in every model and checkpoint file.
 FORMAT = "meshae.Model/1"
+#: :meth:`Model.fit_codes`'s defaults: L-BFGS iterations at most, prior weight (relative to the shape's squared
+#: size), and the codes a fit may start from.
+FIT_STEPS, FIT_PRIOR, FIT_STARTS = 100, 1e-6, ("encoder", "mean")
 
 # One compiled function for every model: a model loaded or trained again reuses the compilation.
 _ENCODE, _DECODE = jax.jit(encode_scaled), jax.jit(decode_scaled)
@@ -133,6 +138,33 @@ class Model:
     def reconstruct(self, frames) -> np.ndarray:
         """decode(encode(frames)): the autoencoder's reconstruction (N, V, 3) of shapes (N, V, 3)."""
         return self.decode(self.encode(frames))
+
+    def fit_codes(self, frames, *, steps: int = FIT_STEPS, prior: float = FIT_PRIOR, start: str = "encoder"
+                  ) -> np.ndarray:
+        """Latent codes Z (N, K) fitted to shapes (N, V, 3) (or one (V, 3)): for each shape, the code whose decoded
+        positions are closest to its own, found through the decoder and the ACAP solve; ``decode`` them.
+
+        The encoder maps a shape to a code in one pass, but nothing makes that code the best one for an unseen
+        shape; this searches for it: :func:`meshae.control.fit_model` with every vertex a control point (L-BFGS
+        for at most ``steps`` iterations, stopping when it stalls and keeping the lowest objective it met; the
+        free translation eliminated; one compilation per model). ``prior`` weighs the pull towards the training
+        codes (centred on their mean, scaled by their overall spread, the same in every direction: ``isotropic``
+        there), relative to the reference shape's squared size (the mean squared distance of its vertices from
+        their centroid), so that it means the same in any units. ``start``: ``"encoder"`` (the encoder's code, so
+        the search starts where :meth:`reconstruct` ends) or ``"mean"`` (the training codes' mean, as the
+        control-point fit does). Needs ``train_codes`` (a model from :func:`meshae.fit` holds them).
+        """
+        frames = check_frames(frames, self.n_verts, "Model.fit_codes")
+        if start not in FIT_STARTS:
+            raise ValueError(f"Model.fit_codes: start must be one of {FIT_STARTS}, got {start!r}")
+        steps = check_int(steps, "steps")
+        if not (prior >= 0 and np.isfinite(prior)):
+            raise ValueError(f"Model.fit_codes: prior must be >= 0 and finite, got {prior}")
+        every = np.arange(self.n_verts)
+        size2 = float(np.mean(np.sum((self.rest - self.rest.mean(axis=0)) ** 2, axis=1)))
+        starts = self.encode(frames) if start == "encoder" else [None] * len(frames)
+        return np.stack([control.fit_model(self, every, frame, prior=prior * size2, steps=steps, start=z0,
+                                           isotropic=True).code for frame, z0 in zip(frames, starts)])
 
     # files
     def to_arrays(self) -> dict:

@@ -85,16 +85,27 @@ def split_every(n: int, k: int, offset: int = 0) -> tuple[np.ndarray, np.ndarray
     return train, np.setdiff1d(np.arange(n, dtype=np.int64), train)
 
 
-def split_random(n: int, n_train: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(train, test) frame indices: ``n_train`` frames drawn without replacement (seeded), the rest for testing.
+def split_random(n: int, *, n_test: int, seed: int = 0, reference: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) frame indices: ``n_test`` frames held out, drawn without replacement (seeded), the rest for
+    training; frame ``reference`` (the reference shape, when it is one of the frames; None when it is not) is
+    never held out. ``meshae fit --test-random N --seed S`` is this split with the reference's index.
 
-    The paper's split for SCAPE (Sec. 6): 36 random poses of 71 for training. Both sorted int64 arrays.
+    The paper's split for SCAPE (Sec. 6): 35 random poses of 71 held out, 36 for training. Both sorted int64
+    arrays. ValueError unless 1 <= n_test and at least one frame stays for training.
     """
-    n, n_train = int(n), int(n_train)
-    if not 0 < n_train <= n:
-        raise ValueError(f"split_random needs 0 < n_train <= n, got n_train={n_train}, n={n}")
-    train = np.sort(np.random.default_rng(seed).choice(n, size=n_train, replace=False)).astype(np.int64)
-    return train, np.setdiff1d(np.arange(n, dtype=np.int64), train)
+    n = int(n)
+    if isinstance(n_test, bool) or not isinstance(n_test, (int, np.integer)):
+        raise ValueError(f"split_random: n_test must be an integer, got {n_test!r}")
+    if reference is not None and (isinstance(reference, bool) or not isinstance(reference, (int, np.integer))
+                                  or not 0 <= reference < n):
+        raise ValueError(f"split_random: reference must be a frame index in 0..{n - 1} or None, got {reference!r}")
+    candidates = np.setdiff1d(np.arange(n, dtype=np.int64), [] if reference is None else [int(reference)])
+    if not 1 <= n_test <= min(len(candidates), n - 1):
+        raise ValueError(f"split_random: cannot hold out {n_test} of {n} frames (between 1 and "
+                         f"{min(len(candidates), n - 1)}: at least one stays for training"
+                         + (", the reference among them)" if reference is not None else ")"))
+    test = np.sort(np.random.default_rng(seed).choice(candidates, size=int(n_test), replace=False)).astype(np.int64)
+    return np.setdiff1d(np.arange(n, dtype=np.int64), test), test
 
 
 # --- the optimisers -----------------------------------------------------------------------------------------

@@ -4,5 +4,6 @@
 - :mod:`meshae.course.checks`: the reference checks of the exercises, run by each graded test cell;
 - :mod:`meshae.course.assignments`: the notebooks as nbgrader source notebooks (the metadata scheme), the student
   versions by ``nbgrader generate_assignment`` (``make assignments``);
-- :mod:`meshae.course.grade`: a class folder graded by ``nbgrader autograde`` (``make grade``).
+- :mod:`meshae.course.grade`: a class folder graded by ``nbgrader autograde`` (``make grade``);
+- :mod:`meshae.course.outputs`: the notebooks executed in place with stamped outputs (``make run``).
 """
