@@ -10,34 +10,40 @@ import dataclasses
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from meshae import acap, conv, mesh, sparsity
+from meshae import acap, conv, geodesic, mesh, sparsity
 from meshae import network as net
 from meshae.course import checks
 
 # --- deliberately wrong implementations, each with the notebook's signature --------------------------------
 
 
-def _dg_uniform(rest, frames, faces, normal_weight=1.0, **_):
-    return acap.deformation_gradients(rest, frames, faces, weights="uniform", normal_weight=normal_weight)
+def _edges_transposed(rest, frames, W):
+    A, B = checks.EXERCISES["edge_terms"].reference(rest, frames, W)
+    return A, np.swapaxes(B, -1, -2)                            # sum_j c_ij e_ij e'_ij^T
 
 
-def _dg_ignores_normal_weight(rest, frames, faces, normal_weight=1.0, **_):
-    return acap.deformation_gradients(rest, frames, faces)
+def _edges_one_direction(rest, frames, W):
+    return checks.EXERCISES["edge_terms"].reference(rest, frames, sp.triu(W).tocsr())    # each pair once
 
 
-def _dg_transposed(rest, frames, faces, normal_weight=1.0, **_):
-    return np.swapaxes(acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight), -1, -2)
+def _edges_uniform(rest, frames, W):
+    return checks.EXERCISES["edge_terms"].reference(rest, frames, (W != 0).astype(float))  # c_ij ignored
 
 
-def _dg_ignores_deformed_length(rest, frames, faces, normal_weight=1.0, deformed_length=True):
-    return acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight)   # always the deformed length
-
-
-def _dg_frames_only_stacked(rest, frames, faces, normal_weight=1.0, deformed_length=True):
-    T = acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight)
-    return T[0] if np.ndim(frames) == 2 else T                  # (V, 3, 3) for one frame
+def _row(rest, frames, faces, W, normal_weight=1.0, deformed_length=True, **wrong):
+    """The normal row, with switches that break it."""
+    ref = checks.EXERCISES["normal_row"].reference
+    if wrong.get("uniform_omega"):
+        W = (W != 0).astype(float) * 0.5
+    if wrong.get("degree_from_W"):        # deg_i from W's nonzeros: W/deg_W = (W deg/deg_W)/deg
+        deg = np.bincount(mesh.edges(faces).ravel(), minlength=len(rest))
+        W = sp.diags(deg / np.diff(sp.csr_matrix(W).indptr)) @ W
+    dA, dB = ref(rest, frames, faces, W, normal_weight=wrong.get("nu", normal_weight),
+                 deformed_length=wrong.get("deformed", deformed_length))
+    return dA, (np.swapaxes(dB, -1, -2) if wrong.get("transposed") else dB)
 
 
 def _polar_no_det_fix(T):
@@ -65,24 +71,19 @@ def _propagate_one_component(w, theta, free, graph, root=0, sequence=True):
     return r
 
 
-def _features_principal(T, faces):
-    R, S = acap.polar(T)
-    rows, cols = np.array(acap.S_INDEX).T
-    return np.concatenate([acap.rotation_log(R), S[..., rows, cols]], axis=-1)
+def _scaled(q, per_channel=False, widen=1e-6):
+    blocks = [q[..., k:k + 1] for k in range(9)] if per_channel else [q[..., :3], q[..., 3:]]
+    with np.errstate(invalid="ignore"):                 # widen=0 on a constant block: 0 / 0, the bug it shows
+        return np.concatenate([-0.95 + 1.9 * (b - b.min() + widen) / (b.max() - b.min() + 2 * widen)
+                               for b in blocks], -1)
 
 
-def _features_diagonal_first(T, faces):
-    R, S = acap.polar(T)
-    rows, cols = np.array([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]).T
-    return np.concatenate([acap.consistent_rotation_vectors(R, faces), S[..., rows, cols]], axis=-1)
-
-
-def _features_consistent(T, faces, **consistency):
-    """The feature with ``consistency`` passed to consistent_rotation_vectors: refine=False skips the refinement,
-    sequence=False leaves the root principal in every frame (poses, not an animation)."""
-    R, S = acap.polar(T)
-    rows, cols = np.array(acap.S_INDEX).T
-    return np.concatenate([acap.consistent_rotation_vectors(R, faces, **consistency), S[..., rows, cols]], axis=-1)
+def _features(R, S, faces, order=acap.S_INDEX, principal=False, **scaling_or_consistency):
+    """X from (R, S), with switches that break it: the S order, principal vectors, refine/sequence, the scaling."""
+    scaling = {k: scaling_or_consistency.pop(k) for k in ("per_channel", "widen") if k in scaling_or_consistency}
+    r = acap.rotation_log(R) if principal else acap.consistent_rotation_vectors(R, faces, **scaling_or_consistency)
+    rows, cols = np.array(order).T
+    return _scaled(np.concatenate([r, S[..., rows, cols]], axis=-1), **scaling)
 
 
 def _rhs_own_T_only(geom, T):
@@ -114,12 +115,25 @@ def _conv_with_self(params, faces, x):
     return x @ p["w_point"].T + mean @ p["w_neighbour"].T + p["b"]
 
 
-def _lambda_wrong_ramp(d, d_min=0.2, d_max=0.4):
-    return np.clip((np.asarray(d, float) - d_min) / d_max, 0, 1)
+def _centre_rows(C, d, channel_major=False):
+    """The rows of d at Eq. 6's centres; channel_major reads C as (K, mu, V), the wrong grouping."""
+    C, d = np.asarray(C, float), np.asarray(d, float)
+    K, V = len(C), len(d)
+    norms = (np.linalg.norm(C.reshape(K, -1, V), axis=1) if channel_major
+             else np.linalg.norm(C.reshape(K, V, -1), axis=2))
+    return d[np.argmax(norms, axis=1)]
 
 
-def _lambda_fixed_range(d, d_min=0.2, d_max=0.4):
-    return np.asarray(sparsity.support_weights(d))
+def _lambda_wrong_ramp(C, d, d_min=0.2, d_max=0.4):
+    return np.clip((_centre_rows(C, d) - d_min) / d_max, 0, 1)
+
+
+def _lambda_fixed_range(C, d, d_min=0.2, d_max=0.4):
+    return np.clip((_centre_rows(C, d) - 0.2) / 0.2, 0, 1)
+
+
+def _lambda_channel_major(C, d, d_min=0.2, d_max=0.4):
+    return np.clip((_centre_rows(C, d, channel_major=True) - d_min) / (d_max - d_min), 0, 1)
 
 
 def _omega_sum(C, lam):
@@ -187,22 +201,71 @@ def _loss_fixed_lambdas(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5
     return net.loss_terms(params, op, lam, X, theta=theta)
 
 
+def _sted(truth, approx, faces, neighbourhood=2, change="relative", weighted=True, rings=None):
+    """STED's spatial part as notebook 09 writes it, with switches that break it."""
+    truth, approx = np.asarray(truth, float), np.asarray(approx, float)
+    V = truth.shape[1]
+    e = mesh.edges(faces)
+    step = (mesh.adjacency(faces, V) + sp.identity(V)).tocsr()
+    reach = step
+    for _ in range((neighbourhood if rings is None else rings) - 1):
+        reach = reach @ step
+    reach = (reach > 0).astype(float).tocsc()
+    M = reach[:, e[:, 0]].multiply(reach[:, e[:, 1]]).tocsr()
+    vec, vec_a = truth[:, e[:, 1]] - truth[:, e[:, 0]], approx[:, e[:, 1]] - approx[:, e[:, 0]]
+    L, La = np.linalg.norm(vec, axis=-1), np.linalg.norm(vec_a, axis=-1)
+    ed = {"relative": La / L - 1, "absolute": La - L, "vectors": np.linalg.norm(vec_a - vec, axis=-1) / L}[change]
+    w = L if weighted else np.ones_like(L)
+    total = (M @ w.T).T
+    mean = (M @ (w * ed).T).T / total
+    var = (M @ (w * ed * ed).T).T / total - mean * mean
+    return float(np.mean(np.sqrt(np.maximum(var, 0.0))))
+
+
+def _fps(verts, faces, n, seed=0, euclidean=False, first=None, radius_before=False, summed=False):
+    """Farthest-point sampling as notebook 10 writes it, with switches that break it."""
+    verts = np.asarray(verts, float)
+    distances_from = ((lambda s: np.linalg.norm(verts[s][:, None] - verts[None], axis=-1)) if euclidean
+                      else geodesic.source_distances(verts, faces))
+    chosen = [int(np.random.default_rng(seed).integers(len(verts))) if first is None else first]
+    nearest = distances_from([chosen[0]])[0]
+    radii = [nearest.max()]
+    for _ in range(n - 1):
+        chosen.append(int(np.argmax(nearest)))
+        d = distances_from([chosen[-1]])[0]
+        before = nearest.max()
+        nearest = nearest + d if summed else np.minimum(nearest, d)
+        radii.append(before if radius_before else nearest.max())
+    return np.array(chosen), np.array(radii)
+
+
 WRONG = {
-    "deformation_gradients": [_dg_uniform, _dg_ignores_normal_weight, _dg_transposed, _dg_ignores_deformed_length,
-                              _dg_frames_only_stacked],
+    "edge_terms": [_edges_transposed, _edges_one_direction, _edges_uniform],
+    "normal_row": [lambda *a, **k: _row(*a, **k, uniform_omega=True), lambda *a, **k: _row(*a, **k, nu=1.0),
+                   lambda *a, **k: _row(*a, **k, deformed=False), lambda *a, **k: _row(*a, **k, deformed=True),
+                   lambda *a, **k: _row(*a, **k, transposed=True), lambda *a, **k: _row(*a, **k, degree_from_W=True)],
     "polar": [_polar_no_det_fix, _polar_flat_only],
     "propagate": [_propagate_never_sequence, _propagate_root_zero, _propagate_one_component],
-    "features": [_features_principal, _features_diagonal_first,
-                 lambda T, faces: _features_consistent(T, faces, refine=False),
-                 lambda T, faces: _features_consistent(T, faces, sequence=False)],
+    "features": [lambda R, S, f: _features(R, S, f, principal=True),
+                 lambda R, S, f: _features(R, S, f, order=[(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]),
+                 lambda R, S, f: _features(R, S, f, refine=False), lambda R, S, f: _features(R, S, f, sequence=False),
+                 lambda R, S, f: _features(R, S, f, per_channel=True), lambda R, S, f: _features(R, S, f, widen=0.0)],
     "reconstruction_rhs": [_rhs_own_T_only, _rhs_uniform],
     "convolution": [_conv_max_degree, _conv_with_self],
-    "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range],
+    "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range, _lambda_channel_major],
     "omega": [_omega_sum, _omega_squared],
     "loss": [_loss_mean_error, _loss_fixed_lambdas],
     "components": [lambda m, c, r: _components(m, c, r, farther=False),
                    lambda m, c, r: _components(m, c, r, centre_from_rows=True)],
     "synthesis_code": [_eq9_forgets_reference, _eq9_first_weight_only, _eq9_by_rank],
+    "sted_spatial": [lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, change="absolute"),
+                     lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, change="vectors"),
+                     lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, weighted=False),
+                     lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, rings=2)],
+    "farthest_points": [lambda v, f, n, seed=0: _fps(v, f, n, seed, euclidean=True),
+                        lambda v, f, n, seed=0: _fps(v, f, n, seed, first=0),
+                        lambda v, f, n, seed=0: _fps(v, f, n, seed, radius_before=True),
+                        lambda v, f, n, seed=0: _fps(v, f, n, seed, summed=True)],
 }
 
 
@@ -270,16 +333,19 @@ def test_near_misses_fail_the_check_that_aims_at_them():
     """Each check is tight where it claims to be: an answer off by a little, or wrong in one case only, fails the
     check that names that property (not only some other check)."""
     ref = {name: ex.reference for name, ex in checks.EXERCISES.items()}
-    _one_check_fails("deformation_gradients", lambda *a, **k: ref["deformation_gradients"](*a, **k) * (1 + 1e-6),
-                     "a similarity comes back exactly")
-    def dg_wrong_at_zero(rest, frames, faces, normal_weight=1.0):            # wrong only at normal_weight = 0
-        return ref["deformation_gradients"](rest, frames, faces, normal_weight=normal_weight or 0.25)
-    _one_check_fails("deformation_gradients", dg_wrong_at_zero, "normal_weight is honoured")
+    def row_off(*args, **kwargs):                                          # dB a millionth too large
+        dA, dB = ref["normal_row"](*args, **kwargs)
+        return dA, dB * (1 + 1e-6)
+    _one_check_fails("normal_row", row_off, "a similarity comes back exactly")
+
+    def row_wrong_at_zero(rest, frames, faces, W, normal_weight=1.0, **kw):   # wrong only at normal_weight = 0
+        return ref["normal_row"](rest, frames, faces, W, normal_weight=normal_weight or 0.25, **kw)
+    _one_check_fails("normal_row", row_wrong_at_zero, "normal_weight is honoured")
     _one_check_fails("loss", _loss_omega_and_hinge_swapped, "every term, the authors' settings")
 
-    def lambda_nan_at_inf(d, d_min=0.2, d_max=0.4):
-        out = np.asarray(ref["support_weights"](d, d_min=d_min, d_max=d_max), float)
-        return np.where(np.isinf(d), np.nan, out)
+    def lambda_nan_at_inf(C, d, d_min=0.2, d_max=0.4):
+        out = np.asarray(ref["support_weights"](C, d, d_min=d_min, d_max=d_max), float)
+        return np.where(np.isinf(_centre_rows(C, d)), np.nan, out)
     _one_check_fails("support_weights", lambda_nan_at_inf, "breakpoints and inf")
 
     def positions_off(model, codes, reference):
@@ -332,38 +398,47 @@ def test_a_right_answer_that_overwrites_its_input_fails(name):
 
 
 def test_the_input_check_names_the_argument_and_the_first_change():
-    def support_weights(d, d_min=0.2, d_max=0.4):
+    def component_weights(C, d, d_min=0.2, d_max=0.4):
         lam = np.asarray(d)                       # no copy: the masks below write into the caller's array
         low, high = lam < d_min, lam > d_max
         lam[~low & ~high] = (lam[~low & ~high] - d_min) / (d_max - d_min)
         lam[high], lam[low] = 1.0, 0.0
-        return lam
+        return _centre_rows(C, lam)
 
-    report = checks.run_exercise("support_weights", support_weights)
+    report = checks.run_exercise("support_weights", component_weights)
     first = report["checks"][0]
-    assert not first["passed"] and first["message"].startswith("support_weights changed its input d in place")
-    assert first["expected"] == "d unchanged" and "at index (1,): 0.1 -> 0.0" in first["obtained"]
+    assert not first["passed"] and first["message"].startswith("component_weights changed its input d in place")
+    assert first["expected"] == "d unchanged" and "at index (0, 1): 0.1 -> 0.0" in first["obtained"]
     # a function that writes into a scratch copy of its own is fine
-    report = checks.run_exercise("support_weights", lambda d, d_min=0.2, d_max=0.4: support_weights(
-        np.array(d, float), d_min, d_max))
+    report = checks.run_exercise("support_weights", lambda C, d, d_min=0.2, d_max=0.4: component_weights(
+        C, np.array(d, float), d_min, d_max))
     assert report["passed"], report
 
 
-def test_the_rest_length_reference_matches_the_notebook_formula():
-    """For deformed_length=False the checks derive T from the library's (which has no such option); compare with
-    the normal equations written out, on a curved mesh and a flat one."""
+def test_the_references_of_edge_terms_and_normal_row_are_the_normal_equations():
+    """The two references of notebook 01 add up to the library's T (deformed_length=True), and for
+    deformed_length=False (which the library does not offer) to the normal equations written out, with the rest
+    length h_i in g'_i; on a curved mesh and a flat one."""
     for verts, faces in (checks._icosphere(1), checks._sheet()):
         frames = checks._twist(verts, [0, 100, 250])
         geom = acap.rest_geometry(verts, faces, normal_weight=0.7)
-        W = geom.W.tocoo()
-        e, e_def = verts[W.row] - verts[W.col], frames[:, W.row] - frames[:, W.col]
-        B = np.zeros((len(frames), len(verts), 3, 3))
-        np.add.at(B, (slice(None), W.row), W.data[:, None, None] * e_def[..., :, None] * e[:, None, :])
-        g = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * geom.rest_normals
-        g_def = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * acap.vertex_normals(frames, faces)   # rest length
-        B += geom.normal_row[:, None, None] * g_def[..., :, None] * g[:, None, :]
-        np.testing.assert_allclose(checks._dg_reference(verts, frames, faces, normal_weight=0.7,
-                                                        deformed_length=False), B @ geom.A_inv, rtol=0, atol=1e-12)
+        A, B = checks.EXERCISES["edge_terms"].reference(verts, frames, geom.W)
+        for deformed in (True, False):
+            dA, dB = checks.EXERCISES["normal_row"].reference(verts, frames, faces, geom.W, normal_weight=0.7,
+                                                              deformed_length=deformed)
+            np.testing.assert_allclose(A + dA, geom.A, rtol=0, atol=1e-14)
+            if deformed:
+                expected = acap.deformation_gradients(verts, frames, faces, normal_weight=0.7)
+            else:
+                W = geom.W.tocoo()
+                e, e_def = verts[W.row] - verts[W.col], frames[:, W.row] - frames[:, W.col]
+                B_out = np.zeros((len(frames), len(verts), 3, 3))
+                np.add.at(B_out, (slice(None), W.row), W.data[:, None, None] * e_def[..., :, None] * e[:, None, :])
+                g = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * geom.rest_normals
+                g_def = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * acap.vertex_normals(frames, faces)
+                B_out += geom.normal_row[:, None, None] * g_def[..., :, None] * g[:, None, :]
+                expected = B_out @ geom.A_inv
+            np.testing.assert_allclose((B + dB) @ np.linalg.inv(A + dA), expected, rtol=0, atol=1e-12)
 
 
 def test_an_exercise_without_checks_never_passes(monkeypatch):
@@ -442,17 +517,6 @@ def test_a_write_into_a_sparse_matrix_inside_an_argument_fails():
 
     first = checks.run_exercise("reconstruction_rhs", reorders_w_in_place)["checks"][0]
     assert first["message"].startswith("reconstruction_rhs changed its input geom.W.indices in place"), first
-
-
-def test_a_gradient_right_only_for_a_batch_fails_the_single_frame_check():
-    """Notebook 01 calls deformation_gradients with one (V, 3) frame; an answer that is right for (N, V, 3) but
-    drops the batch axis of a single frame (shape (V, 3, 3)) fails that check, and only that one."""
-    def no_batch_axis_for_one_frame(rest, frames, faces, normal_weight=1.0, deformed_length=True):
-        T = checks._dg_reference(rest, frames, faces, normal_weight=normal_weight, deformed_length=deformed_length)
-        return T[0] if np.ndim(frames) == 2 else T
-
-    report = checks.run_exercise("deformation_gradients", no_batch_axis_for_one_frame)
-    assert [c["check"] for c in report["checks"] if not c["passed"]] == ["one (V, 3) frame"], report
 
 
 def test_grade_prints_the_feedback_and_raises_unless_every_check_passes(capsys):

@@ -13,7 +13,10 @@ import re
 import tomllib
 from pathlib import Path
 
+import nbformat
 import pytest
+
+from meshae.course import outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
@@ -75,13 +78,41 @@ def test_there_are_notebooks():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_is_committed_clean(path):
-    nb = json.loads(path.read_text())
-    for i, cell in enumerate(nb["cells"]):
-        if cell["cell_type"] == "code":
-            assert not cell.get("outputs"), f"{path.name} cell {i} has outputs: run `make run` for executed copies"
-            assert cell.get("execution_count") is None, f"{path.name} cell {i} has an execution count"
-    assert nb["metadata"].get("kernelspec", {}).get("name") == "python3"
+def test_notebook_is_committed_executed_and_fresh(path):
+    """A reader sees every figure without running anything: each code cell carries the outputs of its own source."""
+    nb = nbformat.read(path, as_version=4)
+    assert not outputs.stale_cells(nb), f"{path.name}: {outputs.stale_cells(nb)}; run `make run NOTEBOOKS={path}`"
+    assert nb.metadata.get("kernelspec", {}).get("name") == "python3"
+
+
+def test_the_freshness_check_catches_an_edited_cell():
+    nb = nbformat.read(NOTEBOOKS[0], as_version=4)
+    cell = next(c for c in nb.cells if c.cell_type == "code" and c.source.strip())
+    cell.metadata[outputs.STAMP] = {"source": outputs.source_hash(cell)}
+    cell.execution_count = 1
+    cell.source += "\n# edited"
+    assert any("edited" in p for p in outputs.stale_cells(nb))
+
+
+# Prose budgets of a d2l section: words of markdown per notebook and per cell, and for the whole course.
+WORDS_PER_NOTEBOOK, WORDS_PER_CELL, WORDS_IN_COURSE = 2000, 300, 14000
+
+
+def _words(path: Path) -> list[int]:
+    return [len(re.findall(r"\S+", _source(c))) for c in _cells(path, "markdown")]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_prose_fits_its_budget(path):
+    words = _words(path)
+    assert sum(words) <= WORDS_PER_NOTEBOOK, f"{path.name}: {sum(words)} words of markdown"
+    longest = max(range(len(words)), key=words.__getitem__)
+    assert words[longest] <= WORDS_PER_CELL, f"{path.name}: markdown cell {longest} has {words[longest]} words"
+
+
+def test_course_prose_fits_its_budget():
+    total = sum(sum(_words(p)) for p in NOTEBOOKS)
+    assert total <= WORDS_IN_COURSE, f"the course has {total} words of markdown"
 
 
 def test_notebooks_are_numbered_in_order():
@@ -95,15 +126,16 @@ def test_notebooks_are_numbered_in_order():
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_opens_and_closes_as_a_chapter(path):
+    """The title first; then a summary that names the next notebook (exercises and *In practice* may follow)."""
     md = _cells(path, "markdown")
-    first, last = _source(md[0]), _source(md[-1])
     number = path.name[:2]
-    assert first.startswith(f"# {number}"), f"{path.name}: first cell is the title '# {number} · ...'"
-    assert "Summary" in last, f"{path.name}: last markdown cell is the summary"
+    assert _source(md[0]).startswith(f"# {number}"), f"{path.name}: first cell is the title '# {number} · ...'"
+    summaries = [_source(c) for c in md if re.match(r"#+ .*Summary", _source(c))]
+    assert summaries, f"{path.name}: a markdown cell headed 'Summary'"
     later = [p for p in NOTEBOOKS if p.name > path.name]
     if later:
-        assert later[0].name in last, f"{path.name}: the summary names the next notebook {later[0].name}"
-    assert _cells(path)[-1]["cell_type"] == "markdown", f"{path.name}: ends with the summary cell"
+        assert later[0].name in summaries[-1], f"{path.name}: the summary names the next notebook {later[0].name}"
+    assert _cells(path)[-1]["cell_type"] == "markdown", f"{path.name}: ends with a markdown cell"
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerance import EPS32
 
 import data_gen
 import meshae
@@ -294,8 +295,10 @@ def test_a_collapsed_network_is_named_and_a_learning_one_is_not(bar, trained):
     op = conv.neighbour_mean_operator(bar.faces, bar.n_verts)
     assert network.decoded_spread(jax_params(dead), op, X) < tr.COLLAPSE_SPREAD
     codes = dead.encode(bar.frames)
-    np.testing.assert_allclose(dead.decode_features(codes), dead.decode_features(codes[:1]).repeat(len(codes), 0),
-                               rtol=0, atol=1e-12)
+    alike = dead.decode_features(codes[:1]).repeat(len(codes), 0)
+    # saturated tanh units: the same float32 value for every code, up to the rounding of the few sums that feed
+    # them (a unit of float32 precision each) and of the feature unscaling
+    np.testing.assert_allclose(dead.decode_features(codes), alike, rtol=0, atol=8 * EPS32 * np.abs(alike).max())
     assert network.decoded_spread(jax_params(trained), op, X) > 0.05
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -373,7 +376,7 @@ def test_with_fewer_training_poses_than_joint_angles_local_components_beat_pca()
     """The paper's regime, K >= N_train: 12 poses of the body (ten joints, 20 angles) for training, 16 unseen poses
     that move the limbs in new combinations. PCA has 12 directions; 30 local components from the PCA start
     (1000 Adam steps) combine where they cannot: measured 34.4 against 61.7 (positions) and 83.6 (ACAP).
-    Notebook 06, "Where locality pays", at full length; benchmarks/few_shapes.py for more sizes."""
+    docs/findings.md, "Few training poses", at full length (benchmarks/few_shapes.py)."""
     body = data_gen.articulated(n_verts=400, n_frames=28, seed=0)
     few, truth = body.subset(np.arange(12)), body.frames[12:]
     with warnings.catch_warnings():
@@ -387,7 +390,7 @@ def test_with_fewer_training_poses_than_joint_angles_local_components_beat_pca()
 
 @pytest.mark.xfail(strict=True, reason="measured: with the authors' settings the autoencoder does NOT beat PCA at "
                    "equal K < N_train on held-out frames (here E_rms ~25 against 2.8 for PCA on positions and 1.6 "
-                   "for PCA on ACAP features); see notebooks/06_training.ipynb. Strict: an XPASS flags a change.")
+                   "for PCA on ACAP features); see docs/findings.md. Strict: an XPASS flags a change.")
 def test_autoencoder_beats_pca_on_unseen_frames(held_out):
     """Issue 4's criterion, at reduced size: held-out E_rms below PCA on positions and on ACAP features. (The
     paper's own claim is against SPLOCS and its variants, notebook 09; it never compares with PCA.)"""

@@ -540,8 +540,8 @@ def _worse_than_mean_shape(model_error: float, mean_shape_error: float) -> str |
         return None
     return (f"meshae fit: the model reconstructs its training shapes worse than their mean shape does (E_rms "
             f"{model_error:.3f} against {mean_shape_error:.3f}), so it describes them worse than no model at all, "
-            "and its components may mean nothing either. More --steps, --init pca or another K may help; notebook 06 "
-            "says why training can end there")
+            "and its components may mean nothing either. More --steps, --init pca or another K may help; "
+            "docs/findings.md says what each changes")
 
 
 def _mean_shape_errors(seq, train, test) -> dict:
@@ -559,7 +559,7 @@ def _mean_shape_errors(seq, train, test) -> dict:
 def _baseline_errors(seq, train, test, n_components: int, splocs: bool = False) -> tuple[dict, dict]:
     """E_rms of PCA on positions and PCA on scaled ACAP features fitted on the training shapes, at the model's K
     (at most the number of training shapes, as many directions as exist): the linear bases the course compares
-    the autoencoder with (notebook 06's quality table), on the user's own data. With ``splocs``, also SPLOCS on
+    the autoencoder with (notebook 06's generalisation table), on the user's own data. With ``splocs``, also SPLOCS on
     positions and on ACAP features with the model's K (a sparse dictionary may have more components than shapes):
     the paper's own baselines (notebook 09). Returns the report's entry and the fitted methods by name."""
     from . import baselines

@@ -40,9 +40,8 @@ EVALUATION_SIZES = {
     "bumps": {"n_verts": 1200, "n_frames": 40},
 }
 
-#: Training steps of the autoencoder, the authors' 2000 (full batch), in both modes: with far fewer the
-#: autoencoder does not yet beat even the mean training shape on held-out frames (notebook 06 shows it), and
-#: the fast sizes make 2000 steps quick anyway.
+#: Training steps of the autoencoder, the authors' 2000 (full batch), in both modes: the fast sizes make them
+#: quick, and the notebooks then show the authors' training, not a shortened one.
 TRAIN_STEPS = 2000
 
 

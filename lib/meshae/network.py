@@ -76,7 +76,7 @@ def init_params_pca(key, X, n_components: int, std: float = 0.02, slope: float =
     a C^T z = P_K X (P_K the orthogonal projector onto the K directions, up to the encoder's 0.3 %), and the
     network outputs tanh(P_K X): a rank-K linear reconstruction squashed once by the decoder's tanh. That squash
     is not small at the authors' feature range (tanh(0.95) = 0.74), so before training this start reconstructs
-    worse than PCA on the same features; notebook 06 compares them. With more components than shapes (K > N)
+    worse than PCA on the same features (docs/findings.md, "The PCA start"). With more components than shapes (K > N)
     the rows past the N singular vectors are drawn N(0, std^2) from ``key``, as :func:`init_params` does.
 
     Only for one layer: with two or more, the decoder's last layer (tied to the small first one) would have to

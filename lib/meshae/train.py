@@ -18,7 +18,7 @@ Departures from the authors' released code (none changes the model or the loss):
 - ``batch_size`` allows mini-batches (each step draws its batch from ``(seed, step)``, so resuming still
   reproduces); the default ``None`` is the authors' full batch.
 - ``optimizer="lbfgs"`` (opt-in; the default is the authors' Adam) minimises the same Eq. 8 with optax's
-  L-BFGS and its zoom line search, full batch: a diagnostic of what Adam leaves on the table (notebook 06
+  L-BFGS and its zoom line search, full batch: a diagnostic of what Adam leaves on the table (docs/findings.md
   compares the two). It reaches a lower loss in as many iterations, but an iteration costs several Adam steps.
 - ``init="pca"`` (opt-in; one layer) starts at the linear solution instead of the authors' random weights
   (:func:`meshae.network.init_params_pca`). It is a start for Adam, which it helps on the course's meshes;
@@ -320,7 +320,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     init : "normal" (the authors' random weights) or "pca" (a departure, opt-in, one layer only: start where the
         network's linear part reconstructs the training features as their K leading principal directions do, see
         :func:`meshae.network.init_params_pca`; the rows of C beyond N_train, if any, are drawn with
-        ``init_std``). It helps Adam; L-BFGS from it tends to stall with the regularisers on (notebook 06).
+        ``init_std``). It helps Adam; L-BFGS from it tends to stall with the regularisers on (docs/findings.md).
     features : precomputed unscaled ACAP features (N, V, 9) of ``data``'s frames (else computed here).
     distances : precomputed normalised geodesic distances (V, V) (else :func:`meshae.geodesic.distances`).
     checkpoint_every, checkpoint_dir : write ``checkpoint_dir/step_NNNNNN.npz`` every that many steps and at

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from .. import acap, analysis, conv, mesh, sparsity, synthesis
+from .. import acap, analysis, control, conv, geodesic, mesh, metrics, sparsity, synthesis
 from .. import model as mm
 from .. import network as net
 
@@ -222,79 +222,152 @@ def _random_rotation(rng) -> np.ndarray:
 
 # --- 01: deformation gradients --------------------------------------------------------------------------------
 
-def _dg_similarity(candidate):
+def _pair_sums(i, values, n):
+    """Sum ``values`` (P, 3, 3) of the pairs (i, j) into their vertex i: (n, 3, 3), one bincount per entry."""
+    return np.stack([np.bincount(i, values[:, p, q], minlength=n) for p in range(3) for q in range(3)],
+                    axis=1).reshape(n, 3, 3)
+
+
+def _edge_terms_reference(rest, frames, W):
+    """A_i = sum_j c_ij e_ij e_ij^T (V, 3, 3) and B_{m,i} = sum_j c_ij e'_ij e_ij^T (N, V, 3, 3) over W's pairs."""
+    C = W.tocoo()
+    rest, frames = np.asarray(rest, float), np.asarray(frames, float)
+    e = rest[C.row] - rest[C.col]
+    A = _pair_sums(C.row, C.data[:, None, None] * e[:, :, None] * e[:, None, :], len(rest))
+    B = np.stack([_pair_sums(C.row, C.data[:, None, None] * (f[C.row] - f[C.col])[:, :, None] * e[:, None, :],
+                             len(rest)) for f in frames])
+    return A, B
+
+
+def _normal_row_reference(rest, frames, faces, W, normal_weight=1.0, deformed_length=True):
+    """omega_i g_i g_i^T (V, 3, 3) and omega_i g'_{m,i} g_i^T (N, V, 3, 3): the normal row of notebook 01, with
+    omega_i = nu sum_j |c_ij| / deg_i from W and the mesh degree, g = 0.3 h n (h: mean mesh-edge length at i)."""
+    rest, frames = np.asarray(rest, float), np.asarray(frames, float)
+    geom = acap.rest_geometry(rest, faces)                  # its ring operator, rest normals and rest lengths
+    e = geom.edges
+    omega = normal_weight * np.asarray(abs(W).sum(axis=1)).ravel() / np.bincount(e.ravel(), minlength=len(rest))
+    g = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * geom.rest_normals
+    if deformed_length:
+        h_def = (geom.ring @ np.linalg.norm(frames[:, e[:, 0]] - frames[:, e[:, 1]], axis=2).T).T     # (N, V)
+    else:
+        h_def = np.broadcast_to(geom.rest_ring, frames.shape[:2])
+    g_def = acap.NORMAL_LENGTH * h_def[..., None] * acap.vertex_normals(frames, faces)
+    return (omega[:, None, None] * g[:, :, None] * g[:, None, :],
+            omega[None, :, None, None] * g_def[..., :, None] * g[None, :, None, :])
+
+
+def _two_arrays(result, what: str, names: str, shapes) -> list:
+    """The pair a candidate returns, as float arrays of the expected shapes."""
+    if not isinstance(result, (tuple, list)) or len(result) != 2:
+        raise CheckFailed(f"{what}: must return a pair {names}", expected=names,
+                          obtained=f"{type(result).__name__}" + (f" of length {len(result)}"
+                                                                  if isinstance(result, (tuple, list)) else ""))
+    out = []
+    for name, value, shape in zip(names.strip("()").split(", "), result, shapes):
+        value = _array(value, name)
+        if value.shape != tuple(shape):
+            raise CheckFailed(f"{what}: {name} has the wrong shape", expected=f"shape {tuple(shape)}",
+                              obtained=f"shape {value.shape}")
+        out.append(value)
+    return out
+
+
+def _edge_call(candidate, verts, frames, W, label):
+    n, N = len(verts), len(frames)
+    return _two_arrays(candidate(verts.copy(), frames.copy(), W.copy()), f"edge_terms on the {label}", "(A, B)",
+                       [(n, 3, 3), (N, n, 3, 3)])
+
+
+def _edges_similarity(candidate):
     rng = np.random.default_rng(1)
     for label, (verts, faces) in (("icosphere", _icosphere(1)), ("flat sheet", _sheet())):
         Q, s, t = _random_rotation(rng), 1.7, np.array([0.3, -2.0, 0.5])
-        moved = (s * verts @ Q.T + t)[None]
-        T = candidate(verts.copy(), moved.copy(), faces.copy())
-        expected = np.broadcast_to(s * Q, (1, len(verts), 3, 3))
-        assert_close(T, expected, f"T of a similarity s Q x + t on the {label} (every T_i must be s Q)",
-                     rtol=0, atol=1e-10 * s)
+        A, B = _edge_call(candidate, verts, (s * verts @ Q.T + t)[None], acap.edge_weights(verts, faces), label)
+        assert_close(B, (s * Q @ A)[None], f"B of a similarity s Q x + t on the {label} (every deformed edge is "
+                     "s Q e_ij, so B_i must be s Q A_i, with your A_i)", rtol=0, atol=1e-12 * s * np.abs(A).max())
 
 
-def _dg_matches(candidate):
+def _edges_matches(candidate):
     verts, faces = _tube()
     frames = _twist(verts, [0, 120, 250])
-    expected = acap.deformation_gradients(verts, frames, faces)
-    assert_close(candidate(verts.copy(), frames.copy(), faces.copy()), expected,
-                 "T on a bent, twisted tube (3 frames) against meshae.acap.deformation_gradients", rtol=1e-10,
-                 atol=1e-12)
+    A, B = _edge_call(candidate, verts, frames, acap.edge_weights(verts, faces), "twisted tube")
+    assert_close(B @ np.linalg.inv(A), acap.deformation_gradients(verts, frames, faces, normal_weight=0.0),
+                 "T = B A^-1 on a bent, twisted tube (3 frames) against meshae.acap.deformation_gradients with "
+                 "normal_weight=0 (the edge terms alone)", rtol=1e-10, atol=1e-12)
 
 
-def _dg_flat_affine(candidate):
+def _edges_weights(candidate):
+    verts, faces = _sheet()
+    W = acap.edge_weights(verts, faces).tocoo()
+    # other weights on the same pairs (symmetric, some negative): the sums must use W's values as given
+    scale = np.random.default_rng(8).uniform(-0.5, 2.0, size=(len(verts), len(verts)))
+    W.data = W.data * (scale + scale.T)[W.row, W.col]
+    W = W.tocsr()
+    frames = np.array([verts @ np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]]).T,
+                       _twist(verts, [200], bend=0.5)[0]])
+    A, B = _edge_call(candidate, verts, frames, W, "flat sheet")
+    A_e, B_e = _edge_terms_reference(verts, frames, W)
+    assert_close(A, A_e, "A on a flat sheet with other, partly negative, weights c_ij (every stored pair (i, j), "
+                 "both directions, with its value in W)", rtol=1e-10, atol=1e-12)
+    assert_close(B, B_e, "B on the same sheet and weights, 2 frames", rtol=1e-10, atol=1e-12)
+
+
+def _normal_T(candidate, verts, frames, faces, label, **kw):
+    """T = (B + dB)(A + dA)^-1 with the reference edge terms and the candidate's normal row."""
+    W = acap.edge_weights(verts, faces)
+    A, B = _edge_terms_reference(verts, frames, W)
+    dA, dB = _two_arrays(candidate(verts.copy(), frames.copy(), faces.copy(), W.copy(), **kw),
+                         f"normal_row on the {label}", "(dA, dB)", [A.shape, B.shape])
+    return (B + dB) @ np.linalg.inv(A + dA)
+
+
+def _row_similarity(candidate):
+    rng = np.random.default_rng(1)
+    for label, (verts, faces) in (("icosphere", _icosphere(1)), ("flat sheet", _sheet())):
+        Q, s, t = _random_rotation(rng), 1.7, np.array([0.3, -2.0, 0.5])
+        T = _normal_T(candidate, verts, (s * verts @ Q.T + t)[None], faces, label)
+        assert_close(T, np.broadcast_to(s * Q, T.shape), f"T = (B + dB)(A + dA)^-1 of a similarity s Q x + t on "
+                     f"the {label} (every T_i must be s Q)", rtol=0, atol=1e-10 * s)
+
+
+def _row_flat(candidate):
     verts, faces = _sheet()
     M = np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]])
     frames = np.array([verts @ M.T, _twist(verts, [200], bend=0.5)[0]])
-    expected = acap.deformation_gradients(verts, frames, faces)
-    assert_close(candidate(verts.copy(), frames.copy(), faces.copy()), expected,
-                 "T on a flat sheet (planar 1-rings: the normal row with the deformed length) against "
+    assert_close(_normal_T(candidate, verts, frames, faces, "flat sheet"),
+                 acap.deformation_gradients(verts, frames, faces),
+                 "T on a flat sheet (planar 1-rings: only the normal row fixes T n) against "
                  "meshae.acap.deformation_gradients", rtol=1e-10, atol=1e-12)
 
 
-def _dg_single_frame(candidate):
-    verts, faces = _tube()
-    frame = _twist(verts, [120])[0]
-    # notebook 01 passes one (V, 3) shape (its similarity self-check); the library treats it as N = 1
-    assert_close(candidate(verts.copy(), frame.copy(), faces.copy()), acap.deformation_gradients(verts, frame, faces),
-                 "T of one (V, 3) frame, not (N, V, 3): as N = 1, shape (1, V, 3, 3)", rtol=1e-10, atol=1e-12)
+def _row_degree(candidate):
+    verts, faces = _sheet(jitter=0.4)
+    verts[:, 2] = 0.3 * verts[:, 0] ** 2 - 0.2 * verts[:, 1] ** 2      # a saddle: W holds flipped pairs
+    frames = (verts @ np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]]).T)[None]
+    assert_close(_normal_T(candidate, verts, frames, faces, "saddle"), acap.deformation_gradients(verts, frames, faces),
+                 "T of an affine map on a curved sheet whose W holds pairs that are not mesh edges (intrinsic "
+                 "Delaunay flips: h_i and deg_i count the mesh edges at i, not W's nonzeros) against "
+                 "meshae.acap.deformation_gradients", rtol=1e-10, atol=1e-12)
 
 
-def _dg_rest_length(candidate):
+def _row_normal_weight(candidate):
+    verts, faces = _icosphere(1)
+    frames = (verts @ np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]]).T)[None]
+    for nu in (0.25, 0.0):
+        assert_close(_normal_T(candidate, verts, frames, faces, "icosphere", normal_weight=nu),
+                     acap.deformation_gradients(verts, frames, faces, normal_weight=nu),
+                     f"T of an affine map on the icosphere with normal_weight={nu}", rtol=1e-10, atol=1e-12)
+
+
+def _row_rest_length(candidate):
     verts, faces = _sheet()
     Q, s, t = _random_rotation(np.random.default_rng(10)), 1.7, np.array([0.3, -2.0, 0.5])
-    moved = (s * verts @ Q.T + t)[None]
     # The edges of the flat sheet (the z = 0 plane) fix T = s Q in the plane; with the rest length the normal row
     # asks T g = Q g (no scale), and A_i is block diagonal in (plane, normal): T = Q diag(s, s, 1) exactly.
-    expected = np.broadcast_to(Q @ np.diag([s, s, 1.0]), (1, len(verts), 3, 3))
-    assert_close(candidate(verts.copy(), moved.copy(), faces.copy(), deformed_length=False), expected,
+    T = _normal_T(candidate, verts, (s * verts @ Q.T + t)[None], faces, "flat sheet", deformed_length=False)
+    assert_close(T, np.broadcast_to(Q @ np.diag([s, s, 1.0]), T.shape),
                  "T of a similarity s Q x + t on the flat sheet with deformed_length=False (the rest length h_i in "
-                 "g'_i: the normal direction loses the scale s, section 3)", rtol=0, atol=1e-10 * s)
-
-
-def _dg_reference(rest, frames, faces, normal_weight=1.0, deformed_length=True):
-    """The library's T, and for ``deformed_length=False`` (which the library does not offer) the same with the rest
-    length h_i in g'_i: B is linear in g'_i, so T changes by omega_i (g'_rest - g'_deformed) g_i^T A_i^-1."""
-    T = acap.deformation_gradients(rest, frames, faces, normal_weight=normal_weight)
-    if deformed_length:
-        return T
-    geom = acap.rest_geometry(rest, faces, normal_weight=normal_weight)
-    frames = np.asarray(frames, float)
-    e = geom.edges
-    h_def = (geom.ring @ np.linalg.norm(frames[:, e[:, 0]] - frames[:, e[:, 1]], axis=2).T).T     # (N, V)
-    dg = acap.NORMAL_LENGTH * (geom.rest_ring[None] - h_def)[..., None] * acap.vertex_normals(frames, faces)
-    g = acap.NORMAL_LENGTH * geom.rest_ring[:, None] * geom.rest_normals
-    return T + geom.normal_row[None, :, None, None] * np.einsum("nva,vb,vbc->nvac", dg, g, geom.A_inv)
-
-
-def _dg_normal_weight(candidate):
-    verts, faces = _icosphere(1)
-    M = np.array([[1.3, 0.2, 0.1], [0.0, 0.8, 0.3], [0.1, -0.2, 1.1]])
-    frames = (verts @ M.T)[None]
-    for nu in (0.25, 0.0):
-        expected = acap.deformation_gradients(verts, frames, faces, normal_weight=nu)
-        assert_close(candidate(verts.copy(), frames.copy(), faces.copy(), normal_weight=nu), expected,
-                     f"T of an affine map on the icosphere with normal_weight={nu}", rtol=1e-10, atol=1e-12)
+                 "g'_i: the normal direction loses the scale s)", rtol=0, atol=1e-10 * s)
 
 
 # --- 01: polar ------------------------------------------------------------------------------------------------
@@ -379,29 +452,48 @@ def _propagate_components(candidate):
 
 # --- 03: features, reconstruction -----------------------------------------------------------------------------
 
+def _scaled_features_reference(R, S, faces):
+    """The paper's X_{m,i}: q = {r, s} of (R, S) (consistent r, S00..S22), scaled by a FeatureScaler fit on q."""
+    rows, cols = np.array(acap.S_INDEX).T
+    q = np.concatenate([acap.consistent_rotation_vectors(R, faces), np.asarray(S, float)[..., rows, cols]], axis=-1)
+    return acap.FeatureScaler().fit(q).transform(q)
+
+
+def _features_case(candidate, T_or_RS, faces, what):
+    R, S = acap.polar(T_or_RS) if not isinstance(T_or_RS, tuple) else T_or_RS
+    assert_close(candidate(R.copy(), S.copy(), faces.copy()), _scaled_features_reference(R, S, faces), what,
+                 rtol=1e-10, atol=1e-12)
+
+
 def _features_rest(candidate):
     verts, faces = _tube()
-    T = np.broadcast_to(np.eye(3), (2, len(verts), 3, 3)).copy()
-    expected = np.broadcast_to([0, 0, 0, 1, 0, 0, 1, 0, 1.0], (2, len(verts), 9))
-    assert_close(candidate(T, faces.copy()), expected, "features of T = I (the rest shape)", rtol=0, atol=1e-14)
+    eye = np.broadcast_to(np.eye(3), (2, len(verts), 3, 3)).copy()
+    _features_case(candidate, (eye, eye.copy()), faces, "X of the rest shape, R = S = I (every channel constant: "
+                   "each block's range is widened by 1e-6 on both sides, so nothing divides by zero)")
 
 
 def _features_channels(candidate):
     verts, faces = _tube()
-    rng = np.random.default_rng(4)
-    A = 0.2 * rng.normal(size=(1, len(verts), 3, 3))
+    A = 0.2 * np.random.default_rng(4).normal(size=(1, len(verts), 3, 3))
     S = np.eye(3) + 0.5 * (A + np.swapaxes(A, -1, -2))            # symmetric positive definite, no rotation
-    rows, cols = np.array(acap.S_INDEX).T
-    assert_close(candidate(S.copy(), faces.copy())[..., 3:], S[..., rows, cols],
-                 "channels 3-8 of a pure stretch T = S (order S00, S01, S02, S11, S12, S22)", rtol=0, atol=1e-12)
+    _features_case(candidate, (np.broadcast_to(np.eye(3), S.shape).copy(), S), faces,
+                   "X of a pure stretch R = I, S symmetric (channels 3-8: S00, S01, S02, S11, S12, S22)")
+
+
+def _features_blocks(candidate):
+    verts, faces = _tube()
+    r = np.stack([np.zeros_like(verts), verts @ np.diag([0.3, 1.0, 2.0])])   # a smooth field, spreads 0.3 : 1 : 2
+    A = 0.1 * np.random.default_rng(6).normal(size=r.shape[:2] + (3, 3)) * [[1, 2, 3], [2, 4, 5], [3, 5, 6]]
+    _features_case(candidate, (acap.rotation_exp(r), np.eye(3) + A + np.swapaxes(A, -1, -2)), faces,
+                   "X of rotations and stretches whose channels spread differently (one range over all three "
+                   "rotation channels, r_min = min over m, i and j, and one over all six of S)")
 
 
 def _features_matches(candidate):
     verts, faces = _tube()
     T = acap.deformation_gradients(verts, _twist(verts, [0, 90, 180, 270, 330]), faces)
-    assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
-                 "features of a tube twisted past 180 degrees (consistent rotation vectors) against "
-                 "meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
+    _features_case(candidate, T, faces, "X of a tube twisted past 180 degrees (consistent rotation vectors, "
+                   "acap.consistent_rotation_vectors) against the library's features and FeatureScaler")
 
 
 def _features_rough(candidate):
@@ -410,23 +502,20 @@ def _features_rough(candidate):
     # Rotations of 0.5 rad of noise: on the smooth twist alone, propagation already finds what the refinement would,
     # so a feature without the refinement of notebook 02 would pass there; here the refinement changes vertices.
     T = acap.rotation_exp(np.random.default_rng(1).normal(scale=0.5, size=T.shape[:-1])) @ T
-    assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
-                 "features of a rough rotation field (the twisted tube with 0.5 rad of noise per vertex, where the "
-                 "refinement after the propagation changes representatives) against "
-                 "meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
+    _features_case(candidate, T, faces, "X of a rough rotation field (the twisted tube with 0.5 rad of noise per "
+                   "vertex, where the refinement after the propagation changes representatives) against the library")
 
 
 def _features_rigid(candidate):
     verts, faces = _tube()
     # The whole tube turned rigidly, so the root vertex rotates too, to 300 degrees: only the root following itself
-    # in time (propagate's sequence=True, what features_from_gradients must use) keeps its angle growing; a root
-    # left principal in every frame jumps back to -60 degrees, and with it every vertex.
+    # in time (sequence=True, consistent_rotation_vectors' default) keeps its angle growing; a root left principal
+    # in every frame jumps back to -60 degrees, and with it every vertex.
     axis = np.array([0.3, 0.4, 0.866]) / np.linalg.norm([0.3, 0.4, 0.866])
     R = acap.rotation_exp(np.deg2rad([0, 100, 200, 300])[:, None] * axis)
     T = acap.deformation_gradients(verts, np.einsum("nij,vj->nvi", R, verts), faces)
-    assert_close(candidate(T.copy(), faces.copy()), acap.features_from_gradients(T, faces),
-                 "features of the tube turned rigidly to 300 degrees (the root rotates too: it must follow itself "
-                 "from frame to frame) against meshae.acap.features_from_gradients", rtol=1e-10, atol=1e-12)
+    _features_case(candidate, T, faces, "X of the tube turned rigidly to 300 degrees (the root rotates too: it must "
+                   "follow itself from frame to frame) against the library")
 
 
 def _rhs_inputs():
@@ -507,19 +596,39 @@ def _conv_reference(params, faces, x):
 
 # --- 05: Lambda and Omega -------------------------------------------------------------------------------------
 
+#: Lambda's ramp rounds three times; a float32 candidate (jnp) is within a few float32 epsilons of float64.
+_LAMBDA_ATOL = 8 * float(np.finfo(np.float32).eps)
+
+
+def _component_weights_reference(C, d, d_min=0.2, d_max=0.4):
+    """Lambda_ik (K, V) as the library computes it: the rows of the (V, V) Lambda matrix at Eq. 6's centres."""
+    V = len(d)
+    centre = np.asarray(sparsity.centres(np.asarray(C, np.float32), V, np.shape(C)[1] // V))
+    return np.asarray(sparsity.support_weights(d, d_min, d_max), np.float64)[centre]
+
+
 def _lambda_breakpoints(candidate):
-    d = np.array([0.0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1.0, np.inf])
-    assert_close(candidate(d.copy()), [0, 0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1],
-                 "Lambda at d = 0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1, inf (d_min = 0.2, d_max = 0.4)",
-                 rtol=0, atol=1e-6)
+    x = np.array([0.0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1.0])      # vertices 0..8 on a line
+    d = np.full((10, 10), np.inf)                                        # vertex 9: another connected component
+    d[:9, :9] = np.abs(x[:, None] - x[None])
+    d[9, 9] = 0.0
+    C = 0.1 * np.random.default_rng(4).uniform(0.5, 1.0, size=(3, 10, 2))
+    C[[0, 1, 2], [0, 8, 9]] = (3.0, 4.0)                                # centres 0, 8 and 9 (norm 5)
+    expected = [[0, 0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1], [1] * 8 + [0, 1], [1] * 9 + [0]]
+    assert_close(candidate(C.reshape(3, 20), d.copy()), expected, "Lambda (K, V) of 3 components (mu = 2) "
+                 "centred at vertices 0, 8 and 9, on a line at d = 0, 0.1, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 1 and "
+                 "vertex 9 in another component (d = inf); d_min = 0.2, d_max = 0.4", rtol=0, atol=_LAMBDA_ATOL)
 
 
 def _lambda_range(candidate):
-    d = np.linspace(0, 1, 21).reshape(3, 7)
-    expected = np.clip((d - 0.1) / 0.4, 0, 1)
-    assert_close(candidate(d.copy(), d_min=0.1, d_max=0.5), expected,
-                 "Lambda of a (3, 7) array with d_min = 0.1, d_max = 0.5 (elementwise, shape kept)", rtol=0,
-                 atol=1e-6)
+    verts, _ = _icosphere(1)
+    V, mu, K = len(verts), 9, 5
+    d = np.linalg.norm(verts[:, None] - verts[None], axis=-1) / 2        # chords, largest 1
+    C = 0.02 * np.random.default_rng(5).normal(size=(K, mu * V))
+    centre = np.argmax(np.linalg.norm(C.reshape(K, V, mu), axis=2), axis=1)
+    assert_close(candidate(C.copy(), d.copy(), d_min=0.1, d_max=0.5), np.clip((d[centre] - 0.1) / 0.4, 0, 1),
+                 "Lambda (K, V) of a random C (K = 5, V = 42, mu = 9, vertex-major) with d_min = 0.1, d_max = 0.5",
+                 rtol=0, atol=_LAMBDA_ATOL)
 
 
 def _omega_hand(candidate):
@@ -680,19 +789,122 @@ def _eq9_combination(candidate):
                      "others at Z_r; components given in rank order)", rtol=1e-12, atol=1e-12)
 
 
+# --- 09: STED's spatial part ----------------------------------------------------------------------------------
+
+#: float64's machine epsilon: STED is computed in float64.
+EPS64 = float(np.finfo(np.float64).eps)
+
+
+def _sted_case(seed: int = 11):
+    """A bent tube twisted to 0, 90 and 200 degrees (3 frames) and a rough copy (noise of a tenth of an edge)."""
+    verts, faces = _tube()
+    truth = _twist(verts, [0, 90, 200])
+    approx = truth + 0.012 * np.random.default_rng(seed).normal(size=truth.shape)
+    return truth, approx, faces
+
+
+def _sted_reference(truth, approx, faces, neighbourhood=2):
+    return metrics.sted(truth, approx, faces, neighbourhood=neighbourhood, return_parts=True)[1]
+
+
+def _sted_rigid(candidate):
+    truth, _, faces = _sted_case()
+    moved = truth @ _random_rotation(np.random.default_rng(12)).T + np.array([0.5, -1.0, 2.0])
+    # every ed = l'/l - 1 is then a rounding error of a few eps, and so is their deviation
+    assert_close(candidate(truth.copy(), moved, faces.copy()), 0.0, "STED_s of the truth rigidly moved (no edge "
+                 "changes length: ed = 0 everywhere; compare lengths, not edge vectors)", rtol=0, atol=64 * EPS64)
+
+
+def _sted_scaled(candidate):
+    truth, _, faces = _sted_case()
+    s, n_edges = 1.7, len(mesh.edges(faces))
+    # ed = s - 1 on every edge, deviation 0; the one-pass variance sum(l ed^2)/sum(l) - m^2 (the library's) cancels
+    # to within n_edges eps (s - 1)^2, whose square root bounds what is left
+    assert_close(candidate(truth.copy(), s * truth, faces.copy()), 0.0, "STED_s of the truth scaled by 1.7 "
+                 "(ed = 0.7 on every edge: the *relative* change has no deviation)", rtol=0,
+                 atol=np.sqrt(n_edges * EPS64) * (s - 1))
+
+
+def _sted_matches(candidate):
+    truth, approx, faces = _sted_case()
+    assert_close(candidate(truth.copy(), approx.copy(), faces.copy()), _sted_reference(truth, approx, faces),
+                 "STED_s of a rough copy of a twisted tube (3 frames, neighbourhood 2) against the spatial part of "
+                 "meshae.metrics.sted (edge-length weights, the mean over frames and vertices)", rtol=1e-10, atol=0)
+
+
+def _sted_rings(candidate):
+    truth, approx, faces = _sted_case()
+    for rings in (1, 3):
+        assert_close(candidate(truth.copy(), approx.copy(), faces.copy(), neighbourhood=rings),
+                     _sted_reference(truth, approx, faces, rings), f"STED_s with neighbourhood={rings} (edges with "
+                     f"both ends within {rings} hops of the vertex) against meshae.metrics.sted", rtol=1e-10, atol=0)
+
+
+# --- 10: farthest-point sampling ------------------------------------------------------------------------------
+
+def _u_tube(seed: int = 13):
+    """The tube bent into a U of length 1 (its ends 2/pi apart in space, 1 apart along it), slightly jittered so that
+    no two distances tie: the farthest vertex along the surface is not the farthest in space."""
+    verts, faces = _tube(8, 17)
+    phi = np.pi * verts[:, 0]
+    axis = np.stack([np.sin(phi), 1 - np.cos(phi), np.zeros_like(phi)], axis=1) / np.pi
+    normal = np.stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)], axis=1)
+    bent = axis + verts[:, 1:2] * normal + verts[:, 2:3] * np.array([0.0, 0.0, 1.0])
+    return bent + 0.003 * np.random.default_rng(seed).uniform(-1, 1, bent.shape), faces
+
+
+def _fps_reference(verts, faces, n, seed=0):
+    """meshae.control.farthest_point_samples, and the covering radius after each pick (from geodesic.from_sources)."""
+    chosen = control.farthest_point_samples(verts, faces, n, seed)
+    D = geodesic.from_sources(verts, faces, chosen)
+    return chosen, np.minimum.accumulate(D, axis=0).max(axis=1)
+
+
+def _fps_call(candidate, n, seed=0):
+    verts, faces = _u_tube()
+    chosen, radii = _pair(candidate(verts.copy(), faces.copy(), n, seed=seed), "farthest_points(...)")
+    expected = _fps_reference(verts, faces, n, seed)
+    return np.asarray(chosen), radii, expected
+
+
+def _fps_first(candidate):
+    for seed in (0, 5):
+        chosen, _, (expected, _) = _fps_call(candidate, 3, seed)
+        assert_equal(chosen[:1], expected[:1], f"the first vertex with seed={seed} (must be "
+                     f"np.random.default_rng(seed).integers(V))")
+
+
+def _fps_indices(candidate):
+    chosen, _, (expected, _) = _fps_call(candidate, 12)
+    assert_equal(chosen, expected, "12 vertices on a U-shaped tube against meshae.control.farthest_point_samples "
+                 "(each the farthest from those before, in *geodesic* distance: its ends are near in space)")
+
+
+def _fps_radii(candidate):
+    _, radii, (_, expected) = _fps_call(candidate, 12)
+    # the same float64 distances, compared and kept by min and max: nothing is rounded
+    assert_close(radii, expected, "the covering radii: after pick k, the largest geodesic distance from any vertex "
+                 "to the nearest of the first k picks", rtol=0, atol=0)
+
+
 # --- the registry ---------------------------------------------------------------------------------------------
 
 EXERCISES: dict[str, Exercise] = {e.name: e for e in [
-    Exercise("deformation_gradients", "01", "deformation_gradients",
-             "deformation_gradients(rest, frames, faces, normal_weight=1.0, deformed_length=True)",
-             "T_{m,i} = B_{m,i} A_i^{-1} with the normal row, (N, V, 3, 3)",
-             _dg_reference,
-             (Check("a similarity comes back exactly", _dg_similarity),
-              Check("matches the library on a twisted tube", _dg_matches),
-              Check("planar 1-rings: the normal row", _dg_flat_affine),
-              Check("normal_weight is honoured", _dg_normal_weight),
-              Check("deformed_length=False: the rest length", _dg_rest_length),
-              Check("one (V, 3) frame", _dg_single_frame))),
+    Exercise("edge_terms", "01", "edge_terms", "edge_terms(rest, frames, W)",
+             "A_i = sum_j c_ij e_ij e_ij^T (V, 3, 3) and B_{m,i} = sum_j c_ij e'_ij e_ij^T (N, V, 3, 3)",
+             _edge_terms_reference,
+             (Check("a similarity: B_i = s Q A_i", _edges_similarity),
+              Check("matches the library without the normal row", _edges_matches),
+              Check("every pair of W, with its weight", _edges_weights))),
+    Exercise("normal_row", "01", "normal_row",
+             "normal_row(rest, frames, faces, W, normal_weight=1.0, deformed_length=True)",
+             "the normal row's terms omega_i g_i g_i^T (V, 3, 3) and omega_i g'_{m,i} g_i^T (N, V, 3, 3)",
+             _normal_row_reference,
+             (Check("a similarity comes back exactly", _row_similarity),
+              Check("planar 1-rings: matches the library", _row_flat),
+              Check("deg_i and h_i from the mesh edges", _row_degree),
+              Check("normal_weight is honoured", _row_normal_weight),
+              Check("deformed_length=False: the rest length", _row_rest_length))),
     Exercise("polar", "01", "polar", "polar(T)", "T = R S, R a proper rotation, S symmetric; batched",
              acap.polar,
              (Check("R proper rotation, S symmetric, R S = T", _polar_properties),
@@ -704,11 +916,13 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              (Check("an animation twisted past 180 degrees", _propagate_sequence),
               Check("unordered poses (sequence=False), another root", _propagate_unordered),
               Check("one root per connected component", _propagate_components))),
-    Exercise("features", "03", "features_from_gradients", "features_from_gradients(T, faces)",
-             "the 9-D ACAP feature q = {r, s}, (N, V, 9)",
-             lambda T, faces: acap.features_from_gradients(T, faces),
-             (Check("the rest shape", _features_rest),
+    Exercise("features", "03", "scaled_features", "scaled_features(R, S, faces)",
+             "the scaled feature X = {r~, s~} of Sec. 3, (N, V, 9): consistent r, S00..S22, each block to "
+             "[-0.95, 0.95]",
+             _scaled_features_reference,
+             (Check("the rest shape: constant channels", _features_rest),
               Check("channel order of S", _features_channels),
+              Check("one range per block", _features_blocks),
               Check("matches the library past 180 degrees", _features_matches),
               Check("refined, on a rough field", _features_rough),
               Check("the root past 180 degrees in time", _features_rigid))),
@@ -723,11 +937,11 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              _conv_reference,
              (Check("the neighbour term is a mean", _conv_mean),
               Check("matches Eq. 1 on irregular meshes", _conv_matches))),
-    Exercise("support_weights", "05", "support_weights", "support_weights(d, d_min=0.2, d_max=0.4)",
-             "Lambda of Eq. 5: 0 below d_min, 1 above d_max, linear between",
-             lambda d, d_min=0.2, d_max=0.4: np.asarray(sparsity.support_weights(d, d_min, d_max)),
+    Exercise("support_weights", "05", "component_weights", "component_weights(C, d, d_min=0.2, d_max=0.4)",
+             "Lambda_ik of Eq. 5 around each component's centre c_k of Eq. 6, (K, V)",
+             _component_weights_reference,
              (Check("breakpoints and inf", _lambda_breakpoints),
-              Check("other d_min, d_max; any shape", _lambda_range))),
+              Check("other d_min, d_max; centres of a random C", _lambda_range))),
     Exercise("omega", "05", "omega", "omega(C, lam)",
              "Omega of Eq. 4: (1/K) sum_k sum_i Lambda_{i, c_k} ||C_k^i||",
              lambda C, lam: float(sparsity.omega(C, lam)),
@@ -749,6 +963,20 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              lambda comps, weights: synthesis.synthesis_code(comps, weights),
              (Check("w = 0 and w = 1", _eq9_endpoints),
               Check("several components and extrapolation", _eq9_combination))),
+    Exercise("sted_spatial", "09", "sted_spatial", "sted_spatial(truth, approx, faces, neighbourhood=2)",
+             "STED_s: the mean over frames and vertices of the edge-length weighted deviation of l'/l - 1 over "
+             "each vertex's neighbourhood",
+             _sted_reference,
+             (Check("a rigid motion costs nothing", _sted_rigid),
+              Check("a uniform scaling costs nothing", _sted_scaled),
+              Check("matches the library on a rough copy", _sted_matches),
+              Check("the neighbourhood radius is honoured", _sted_rings))),
+    Exercise("farthest_points", "10", "farthest_points", "farthest_points(verts, faces, n, seed=0)",
+             "farthest-point sampling in geodesic distance: the (n,) vertices and the (n,) covering radii",
+             _fps_reference,
+             (Check("the first vertex from the seed", _fps_first),
+              Check("matches the library on a U-shaped tube", _fps_indices),
+              Check("the covering radii", _fps_radii))),
 ]}
 
 
