@@ -1,5 +1,5 @@
 # meshae: two commands on a fresh machine with Python >= 3.11.
-#   make run    execute every notebook in order (full sizes), outputs written back into notebooks/
+#   make run    execute every notebook (full sizes, two at a time), outputs written back into notebooks/
 #   make test   ruff, the unit tests and every notebook (pytest --nbmake) in fast mode
 # Both create .venv and install the project into it the first time.
 
@@ -57,11 +57,14 @@ unit: install
 notebooks: install
 	MESHAE_FAST=1 $(PY) -m pytest notebooks --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600
 
-# Execute every notebook in order at full size and write it back with its outputs, so that a reader sees every
-# figure without running anything (each output stamped with its cell's source; tests/test_repository.py fails on a
-# stale one). `make run NOTEBOOKS=notebooks/06_training.ipynb` re-runs one.
+# Execute every notebook at full size and write it back with its outputs, so that a reader sees every figure
+# without running anything (each output stamped with its cell's source; tests/test_repository.py fails on a stale
+# one). Two at a time, the longest first (as for the tests), 08 after the 07 whose model it loads.
+# `make run NOTEBOOKS=notebooks/06_training.ipynb` re-runs one.
+RUN_FIRST := $(filter $(NOTEBOOKS),notebooks/09_evaluation.ipynb notebooks/07_component_analysis.ipynb \
+	notebooks/06_training.ipynb notebooks/10_control_points.ipynb)
 run: install
-	$(PY) -m meshae.course.outputs run $(NOTEBOOKS)
+	$(PY) -m meshae.course.outputs run --jobs 2 $(RUN_FIRST) $(filter-out $(RUN_FIRST),$(NOTEBOOKS))
 
 # Student notebooks from notebooks/ into assignments/, by nbgrader generate_assignment (solution regions blanked,
 # outputs cleared, graded cells locked).

@@ -23,7 +23,7 @@ from meshae.course import checks, grade
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
 #: The quickest notebook with an exercise, for the commands of nbgrader (each executes it whole).
-QUICK = ROOT / "notebooks" / "04_mesh_convolution.ipynb"
+QUICK = ROOT / "notebooks" / "01_deformation_gradient.ipynb"
 
 
 def _source(cell: dict) -> str:

@@ -92,7 +92,15 @@ def test_sizes_match_the_paper_by_default_and_stay_small_in_fast_mode():
     for name, size in config.FULL_SIZES.items():
         assert 2000 <= size["n_verts"] <= 5000 and 50 <= size["n_frames"] <= 150, name
         assert config.FAST_SIZES[name]["n_verts"] <= 1000, name
-    assert config.TRAIN_STEPS == 2000                # the authors' setting, in both modes
+    assert config.TRAIN_STEPS == 2000                # the authors' setting, what a reader's run trains
+
+
+def test_fast_mode_trains_fewer_steps_and_says_how_many(monkeypatch):
+    monkeypatch.setenv("MESHAE_FAST", "0")
+    assert config.train_steps() == config.TRAIN_STEPS and f"steps {config.TRAIN_STEPS}" in config.describe()
+    monkeypatch.setenv("MESHAE_FAST", "1")
+    assert config.train_steps() == config.FAST_TRAIN_STEPS < config.TRAIN_STEPS
+    assert f"steps {config.FAST_TRAIN_STEPS}" in config.describe()
 
 
 def test_dataset_size_returns_a_copy_and_names_unknown_datasets():

@@ -94,6 +94,26 @@ def test_the_freshness_check_catches_an_edited_cell():
     assert any("edited" in p for p in outputs.stale_cells(nb))
 
 
+
+def test_notebooks_run_two_at_a_time_and_one_waits_for_the_notebook_it_needs(tmp_path):
+    """make run's scheduler: 08 reads what 07 writes, so given first it still starts only once 07 has finished;
+    each notebook comes back executed and stamped."""
+    marker = tmp_path / "written_by_07"
+    sources = {"08_synthesis.ipynb": f"from pathlib import Path\nprint(Path({str(marker)!r}).read_text())",
+               "07_component_analysis.ipynb": f"import time\ntime.sleep(2)\n"
+                                              f"open({str(marker)!r}, 'w').write('model')"}
+    paths = []
+    for name, source in sources.items():
+        nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(source)])
+        nbformat.write(nb, tmp_path / name)
+        paths.append(tmp_path / name)
+    assert outputs.AFTER["08_synthesis.ipynb"] == "07_component_analysis.ipynb"
+    assert outputs.run_all(paths, jobs=2, timeout=60) == 0
+    for path in paths:
+        assert not outputs.stale_cells(nbformat.read(path, as_version=4)), path.name
+    printed = nbformat.read(paths[0], as_version=4).cells[0].outputs[0]["text"]
+    assert printed.strip() == "model"
+
 # Prose budgets of a d2l section: words of markdown per notebook and per cell, and for the whole course.
 WORDS_PER_NOTEBOOK, WORDS_PER_CELL, WORDS_IN_COURSE = 2000, 300, 14000
 

@@ -5,7 +5,8 @@ frames so that every notebook executes in seconds; without it a
 reader gets sizes near the paper's datasets (2-5k vertices, 50-150 frames).
 This module is the only place that reads the switch: notebooks and
 generators ask :func:`dataset_size` instead of hard-coding a CI shortcut.
-Both modes train for :data:`TRAIN_STEPS`. It also says where notebook 07
+A reader's run trains for the authors' :data:`TRAIN_STEPS`, fast mode for
+:data:`FAST_TRAIN_STEPS` (:func:`train_steps`). It also says where notebook 07
 leaves its model for notebook 08 (:func:`shared_model_file`).
 """
 
@@ -40,9 +41,11 @@ EVALUATION_SIZES = {
     "bumps": {"n_verts": 1200, "n_frames": 40},
 }
 
-#: Training steps of the autoencoder, the authors' 2000 (full batch), in both modes: the fast sizes make them
-#: quick, and the notebooks then show the authors' training, not a shortened one.
+#: Training steps of the autoencoder, the authors' 2000 (full batch): what a reader's run of the notebooks trains.
 TRAIN_STEPS = 2000
+#: The same in fast mode, which checks that the notebooks run and their self-checks hold (correctness, which holds
+#: after any number of steps), not how well a model trains: the committed outputs show the authors' training.
+FAST_TRAIN_STEPS = 300
 
 
 def fast_mode() -> bool:
@@ -51,6 +54,11 @@ def fast_mode() -> bool:
     Read at call time, not import time, so a test can switch it with ``monkeypatch.setenv``.
     """
     return os.environ.get("MESHAE_FAST", "").strip().lower() in {"1", "true", "yes", "on"}
+
+
+def train_steps() -> int:
+    """The autoencoder's training steps in the current mode: :data:`TRAIN_STEPS`, or :data:`FAST_TRAIN_STEPS`."""
+    return FAST_TRAIN_STEPS if fast_mode() else TRAIN_STEPS
 
 
 def dataset_size(name: str) -> dict:
@@ -81,4 +89,4 @@ def shared_model_file(name: str) -> Path:
 def describe() -> str:
     """One line a notebook prints so the reader knows which sizes ran."""
     mode = "fast (MESHAE_FAST=1)" if fast_mode() else "full"
-    return f"meshae sizes: {mode}; training steps {TRAIN_STEPS}"
+    return f"meshae sizes: {mode}; training steps {train_steps()}"

@@ -309,7 +309,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     data : MeshSequence or (rest (V, 3), frames (N, V, 3), faces (F, 3)): the training shapes (pass
         ``seq.subset(train)`` for a split, see :func:`split_every` / :func:`split_random`). At least 2 frames.
     n_components : K, the latent dimension (rows of C). steps : Adam steps (the authors: 2000; notebooks pass
-        ``meshae.config.TRAIN_STEPS``). seed : initialisation (and mini-batch) seed.
+        ``meshae.config.train_steps()``). seed : initialisation (and mini-batch) seed.
     layers : convolution layers (9 -> 9 each; the last encoder layer linear when >= 2).
     learning_rate, batch_size : Adam's rate (1e-3) and shapes per step (None: full batch, the authors').
     optimizer : "adam" (the authors') or "lbfgs" (optax's L-BFGS with a zoom line search: full batch only, its

@@ -5,6 +5,7 @@ A reader on GitHub sees every figure without running anything, because the noteb
 test can tell an output that no longer belongs to its cell (the cell was edited after the run) from a fresh one.
 
     python -m meshae.course.outputs run notebooks/00_datasets.ipynb ...    # execute, write back in place
+    python -m meshae.course.outputs run --jobs 2 notebooks/*.ipynb          # two at a time, in the given order
     python -m meshae.course.outputs check notebooks/*.ipynb                 # list stale or missing outputs
 """
 
@@ -13,7 +14,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import nbformat
@@ -22,6 +25,9 @@ from traitlets.config import Config
 
 KERNEL = "meshae"
 STAMP = "meshae"
+#: A notebook that reuses what another saves starts after it, when both run (08 loads the model 07 trains,
+#: ``meshae.config.shared_model_file``; alone, or before 07, it trains that model itself).
+AFTER = {"08_synthesis.ipynb": "07_component_analysis.ipynb"}
 
 
 def source_hash(cell) -> str:
@@ -68,17 +74,45 @@ def execute(path, timeout: int = 1800, kernel: str = KERNEL) -> None:
     os.replace(tmp, path)
 
 
+def run_all(paths, jobs: int, timeout: int) -> int:
+    """Execute ``paths`` in that order, up to ``jobs`` at a time (each in its own process and kernel: a notebook
+    spends much of its time in single-threaded Python, so two share two cores well), each one after the
+    notebook it needs (:data:`AFTER`). Says each one's wall time; returns the number that failed."""
+    pending, running, failed = list(paths), {}, 0
+    while pending or running:
+        busy = {p.name for p in pending} | {p.name for p, _ in running.values()}
+        for path in [p for p in pending if AFTER.get(p.name) not in busy][:max(0, jobs - len(running))]:
+            pending.remove(path)
+            print(f"executing {path}", flush=True)
+            command = [sys.executable, "-m", __spec__.name, "run", "--timeout", str(timeout), str(path)]
+            proc = subprocess.Popen(command, stdout=subprocess.DEVNULL)
+            running[proc] = (path, time.perf_counter())
+        time.sleep(0.5)
+        for proc in [q for q in running if q.poll() is not None]:
+            path, started = running.pop(proc)
+            failed += proc.returncode != 0
+            print(f"{path}: {'failed' if proc.returncode else 'done'} in {time.perf_counter() - started:.0f} s",
+                  flush=True)
+    return failed
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m meshae.course.outputs", description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=["run", "check"])
     parser.add_argument("notebooks", nargs="+", type=Path)
     parser.add_argument("--timeout", type=int, default=1800, help="seconds per cell (run)")
+    parser.add_argument("--jobs", type=int, default=1, help="notebooks executed at a time (run)")
     args = parser.parse_args(argv)
     status = 0
-    for path in args.notebooks:
-        if args.action == "run":
+    if args.action == "run" and args.jobs > 1:
+        status = int(run_all(args.notebooks, args.jobs, args.timeout) > 0)
+    elif args.action == "run":
+        for path in args.notebooks:
             print(f"executing {path}", flush=True)
+            started = time.perf_counter()
             execute(path, args.timeout)
+            print(f"{path}: done in {time.perf_counter() - started:.0f} s", flush=True)
+    for path in args.notebooks:
         for problem in stale_cells(nbformat.read(path, as_version=4)):
             print(f"{path}: {problem}", file=sys.stderr)
             status = 1
