@@ -115,6 +115,11 @@ def _total(params, op, lam, X, XX, hyper):
     return terms["total"], terms
 
 
+# One jit-compiled function for every run, not one per run: a second fit of the same shapes and loss weights
+# (a test suite, a sweep over seeds) reuses the compiled program instead of compiling it again.
+_loss_and_grad = jax.jit(jax.value_and_grad(_total, has_aux=True), static_argnums=5)
+
+
 def make_step(optimizer, hyper: dict):
     """One Adam step: ``step(params, opt_state, op, lam, X, XX) -> (params, opt_state, terms)``.
 
@@ -123,7 +128,7 @@ def make_step(optimizer, hyper: dict):
     one after the other: compiled as one program, XLA fuses the update into the gradient's products, which
     makes the step slower on the CPU.
     """
-    grad = jax.jit(jax.value_and_grad(_total, has_aux=True), static_argnums=5)
+    grad = _loss_and_grad
 
     @jax.jit
     def update(grads, opt_state, params):
