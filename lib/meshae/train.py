@@ -29,6 +29,7 @@ Taught in notebook 06 (``06_training.ipynb``).
 
 from __future__ import annotations
 
+import functools
 import glob
 import hashlib
 import json
@@ -115,66 +116,78 @@ def _total(params, op, lam, X, XX, hyper):
     return terms["total"], terms
 
 
-# One jit-compiled function for every run, not one per run: a second fit of the same shapes and loss weights
-# (a test suite, a sweep over seeds) reuses the compiled program instead of compiling it again.
+# The compiled pieces of a step are module-level functions, the optimiser and the loss weights static arguments,
+# not closures made per run: a second fit of the same shapes, loss weights and optimiser (a test suite, a sweep
+# over seeds) reuses the compiled programs instead of compiling them again.
 _loss_and_grad = jax.jit(jax.value_and_grad(_total, has_aux=True), static_argnums=5)
+_loss_terms = jax.jit(lambda params, op, lam, X, XX, hyper: _total(params, op, lam, X, XX, hyper)[1],
+                      static_argnums=5)
 
 
-def make_step(optimizer, hyper: dict):
-    """One Adam step: ``step(params, opt_state, op, lam, X, XX) -> (params, opt_state, terms)``.
+@functools.lru_cache(maxsize=None)
+def make_optimizer(name: str, learning_rate: float | None):
+    """The optax optimiser of a run, one instance per setting (so that its compiled steps are reused):
+    ``optax.adam(learning_rate)``, or for "lbfgs" ``optax.lbfgs()`` (zoom line search; no learning rate)."""
+    return optax.adam(learning_rate) if name == "adam" else optax.lbfgs()
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _adam_update(grads, opt_state, params, opt):
+    updates, opt_state = opt.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state
+
+
+@functools.partial(jax.jit, static_argnums=(6, 7))
+def _lbfgs_update(params, opt_state, op, lam, X, XX, hyper, opt):
+    def value(p):
+        return _total(p, op, lam, X, XX, hyper)[0]
+    v, g = optax.value_and_grad_from_state(value)(params, state=opt_state)
+    updates, opt_state = opt.update(g, opt_state, params, value=v, grad=g, value_fn=value)
+    return optax.apply_updates(params, updates), opt_state
+
+
+def make_step(opt, hyper: dict):
+    """One Adam step of ``opt`` (e.g. :func:`make_optimizer`): ``step(params, opt_state, op, lam, X, XX) -> (params,
+    opt_state, terms)``.
 
     ``terms`` are the loss terms at the parameters *before* the update (what ``value_and_grad`` evaluates).
-    Two jit-compiled functions, ``step.grad`` (loss terms and gradient) and ``step.update`` (Adam), called
-    one after the other: compiled as one program, XLA fuses the update into the gradient's products, which
-    makes the step slower on the CPU.
+    Two jit-compiled functions, the loss terms and gradient, then Adam's update, called one after the other:
+    compiled as one program, XLA fuses the update into the gradient's products, which makes the step slower on
+    the CPU.
     """
-    grad = _loss_and_grad
-
-    @jax.jit
-    def update(grads, opt_state, params):
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state
-
     frozen = tuple(sorted(hyper.items()))
 
     def step(params, opt_state, op, lam, X, XX):
-        (_, terms), grads = grad(params, op, lam, X, XX, frozen)
-        params, opt_state = update(grads, opt_state, params)
+        (_, terms), grads = _loss_and_grad(params, op, lam, X, XX, frozen)
+        params, opt_state = _adam_update(grads, opt_state, params, opt)
         return params, opt_state, terms
 
-    step.grad, step.update, step.hyper = grad, update, frozen
+    step.hyper = frozen
     return step
 
 
-def make_lbfgs_step(optimizer, hyper: dict):
-    """One L-BFGS iteration: the same signature and ``terms`` as :func:`make_step`'s step.
+def make_lbfgs_step(opt, hyper: dict):
+    """One L-BFGS iteration of ``opt`` (``optax.lbfgs()``, e.g. :func:`make_optimizer`): the same signature and
+    ``terms`` as :func:`make_step`'s step.
 
-    ``optimizer`` is ``optax.lbfgs()`` (zoom line search). The value and gradient at the current parameters
-    come from the line search of the previous iteration (``optax.value_and_grad_from_state``), so an
-    iteration costs the line search's evaluations plus one forward pass for the logged loss terms. When the line
-    search finds no decrease, optax still moves to the last step size it tried, where Eq. 8 can be higher (float
-    rounding decides when, so it differs between instruction sets): the logged loss then rises for a step and
-    the search goes on from there. ``step.terms`` is that forward pass, which :func:`fit` also uses to refuse such
-    a step when it is the last one.
+    The value and gradient at the current parameters come from the line search of the previous iteration
+    (``optax.value_and_grad_from_state``), so an iteration costs the line search's evaluations plus one forward
+    pass for the logged loss terms. When the line search finds no decrease, optax still moves to the last step
+    size it tried, where Eq. 8 can be higher (float rounding decides when, so it differs between instruction
+    sets): the logged loss then rises for a step and the search goes on from there. ``step.terms`` is that
+    forward pass, which :func:`fit` also uses to refuse such a step when it is the last one.
     """
     frozen = tuple(sorted(hyper.items()))
 
-    @jax.jit
-    def update(params, opt_state, op, lam, X, XX):
-        def value(p):
-            return _total(p, op, lam, X, XX, frozen)[0]
-        v, g = optax.value_and_grad_from_state(value)(params, state=opt_state)
-        updates, opt_state = optimizer.update(g, opt_state, params, value=v, grad=g, value_fn=value)
-        return optax.apply_updates(params, updates), opt_state
-
-    terms = jax.jit(lambda params, op, lam, X, XX: _total(params, op, lam, X, XX, frozen)[1])
+    def terms(params, op, lam, X, XX):
+        return _loss_terms(params, op, lam, X, XX, frozen)
 
     def step(params, opt_state, op, lam, X, XX):
         before = terms(params, op, lam, X, XX)
-        params, opt_state = update(params, opt_state, op, lam, X, XX)
+        params, opt_state = _lbfgs_update(params, opt_state, op, lam, X, XX, frozen, opt)
         return params, opt_state, before
 
-    step.update, step.terms, step.hyper = update, terms, frozen
+    step.terms, step.hyper = terms, frozen
     return step
 
 
@@ -356,12 +369,8 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     timings = {}
     problem = _prepare(seq, settings, features, distances, timings)
     tick = time.perf_counter()
-    if settings.optimizer == "adam":
-        opt = optax.adam(settings.learning_rate)
-        step_fn = make_step(opt, settings.hyper)
-    else:
-        opt = optax.lbfgs()
-        step_fn = make_lbfgs_step(opt, settings.hyper)
+    opt = make_optimizer(settings.optimizer, settings.learning_rate if settings.optimizer == "adam" else None)
+    step_fn = (make_step if settings.optimizer == "adam" else make_lbfgs_step)(opt, settings.hyper)
     history = {k: np.full(settings.steps, np.nan) for k in LOSS_TERMS}
     params, opt_state, start = _start(problem, settings, opt, resume, saving, history)
     params = _train(problem, settings, step_fn, (params, opt_state, start), history, saving, progress, timings,
