@@ -199,3 +199,14 @@ def test_a_linear_fit_takes_the_basis_training_weights_by_default(bar):
     np.testing.assert_allclose(default.code, given.code, rtol=0, atol=1e-9 * np.abs(given.code).max())
     bare = dataclasses.replace(pca, train_weights=None)       # a basis without them: weights 0, scale 1
     assert not np.allclose(control.fit_linear(bare, ctrl, target, prior=1e-2).code, given.code)
+
+
+def test_the_prior_of_a_whole_shape_fit_is_relative_to_the_shapes_squared_size():
+    rest = np.random.default_rng(0).normal(size=(30, 3))
+    base = control.scaled_prior(1e-3, rest, "fit")
+    assert base == pytest.approx(1e-3 * np.mean(np.sum((rest - rest.mean(axis=0)) ** 2, axis=1)), rel=1e-15)
+    # the units cancel: a shape twice as large squares its size, and a translation changes nothing
+    assert control.scaled_prior(1e-3, 2 * rest + 5.0, "fit") == pytest.approx(4 * base, rel=1e-14)
+    for bad in (-1.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match="fit: prior must be >= 0 and finite"):
+            control.scaled_prior(bad, rest, "fit")

@@ -84,14 +84,11 @@ class _Basis:
             return self._least_squares(frames)
         if start not in ("projection", "mean"):
             raise ValueError(f"fit_codes: start must be 'projection' or 'mean', got {start!r}")
-        if not (prior >= 0 and np.isfinite(prior)):
-            raise ValueError(f"fit_codes: prior must be >= 0 and finite, got {prior}")
+        prior = control.scaled_prior(prior, self._cache["rest"], "fit_codes")
         steps = check_int(steps, "steps")
-        rest = self._cache["rest"]
-        size2 = float(np.mean(np.sum((rest - rest.mean(axis=0)) ** 2, axis=1)))
-        every = np.arange(len(rest))
+        every = np.arange(len(self._cache["rest"]))
         starts = self.project(frames) if start == "projection" else [None] * len(frames)
-        return np.stack([control.fit_linear(self, every, frame, prior=prior * size2, steps=steps, start=w0,
+        return np.stack([control.fit_linear(self, every, frame, prior=prior, steps=steps, start=w0,
                                             isotropic=True).code for frame, w0 in zip(frames, starts)])
 
     def _least_squares(self, frames) -> np.ndarray:

@@ -230,6 +230,16 @@ def model_features_function(model):
     return features
 
 
+def scaled_prior(prior: float, rest, caller: str) -> float:
+    """The prior weight of a fit to every vertex (``fit_codes``), made relative to the shape's squared size:
+    ``prior`` times the mean squared distance of the reference ``rest`` (V, 3) vertices from their centroid, so that
+    it means the same in any units. Raises ValueError naming ``caller`` for a negative or non-finite prior."""
+    if not (prior >= 0 and np.isfinite(prior)):
+        raise ValueError(f"{caller}: prior must be >= 0 and finite, got {prior}")
+    rest = np.asarray(rest, np.float64)
+    return prior * float(np.mean(np.sum((rest - rest.mean(axis=0)) ** 2, axis=1)))
+
+
 def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60, start=None,
               isotropic: bool = False) -> ControlFit:
     """:func:`code_fitter` for an autoencoder: its decoder, solver, and training codes (the prior's centre and

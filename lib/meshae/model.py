@@ -158,12 +158,10 @@ class Model:
         if start not in FIT_STARTS:
             raise ValueError(f"Model.fit_codes: start must be one of {FIT_STARTS}, got {start!r}")
         steps = check_int(steps, "steps")
-        if not (prior >= 0 and np.isfinite(prior)):
-            raise ValueError(f"Model.fit_codes: prior must be >= 0 and finite, got {prior}")
+        prior = control.scaled_prior(prior, self.rest, "Model.fit_codes")
         every = np.arange(self.n_verts)
-        size2 = float(np.mean(np.sum((self.rest - self.rest.mean(axis=0)) ** 2, axis=1)))
         starts = self.encode(frames) if start == "encoder" else [None] * len(frames)
-        return np.stack([control.fit_model(self, every, frame, prior=prior * size2, steps=steps, start=z0,
+        return np.stack([control.fit_model(self, every, frame, prior=prior, steps=steps, start=z0,
                                            isotropic=True).code for frame, z0 in zip(frames, starts)])
 
     # files
