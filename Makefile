@@ -37,7 +37,7 @@ lint: install
 # not end with one worker alone on a long notebook (xdist's default order, most tests per file first, puts every
 # notebook last).
 SLOW_FIRST := notebooks/09_evaluation.ipynb notebooks/10_control_points.ipynb notebooks/06_training.ipynb \
-	tests/test_cli.py tests/test_train.py tests/test_assignments.py tests/test_control.py
+	tests/test_cli.py tests/test_train.py tests/test_one_core.py tests/test_assignments.py tests/test_control.py
 test: lint
 	MESHAE_FAST=1 $(PY) -m pytest $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=600 -p no:cacheprovider -n 2 --dist loadfile --no-loadscope-reorder
 

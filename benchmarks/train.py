@@ -163,7 +163,7 @@ def _cost(compiled, key: str) -> float:
 def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int) -> dict:
     import data_gen
     from meshae import acap, conv, geodesic, network, sparsity
-    from meshae.train import make_step
+    from meshae.train import make_step, step_centres
 
     seq = data_gen.articulated(n_verts=n_verts, n_frames=n_frames, seed=0)
     feats = acap.features(seq.rest, seq.frames, seq.faces)
@@ -176,9 +176,11 @@ def step_benchmark(n_verts: int, n_frames: int, n_components: int, repeats: int)
     opt_state = optimizer.init(params)
     step = make_step(optimizer, {"lambda1": 0.5, "lambda2": 0.5, "theta": 5.0})
     args = (params, opt_state, op, lam, X, XX)
-    grads = step.grad(params, op, lam, X, XX, step.hyper)[1]
+    centre = step_centres(params)
+    grads = step.grad(params, op, lam, X, XX, centre, step.hyper)[1]
     compiled = [fn.lower(*a).compile() for fn, a in
-                [(step.grad, (params, op, lam, X, XX, step.hyper)), (step.update, (grads, opt_state, params))]]
+                [(step.grad, (params, op, lam, X, XX, centre, step.hyper)),
+                 (step.update, (grads, opt_state, params, optimizer))]]
     flops = sum(_cost(c, "flops") for c in compiled)
     moved = sum(_cost(c, "bytes accessed") for c in compiled)
     seconds = median_s(step, *args, repeats=repeats)

@@ -66,24 +66,32 @@ def test_gradients_jax_match_the_library_and_stay_finite_at_the_identity(bar):
     np.testing.assert_allclose(np.asarray(control.gradients_jax(identity)), np.tile(np.eye(3), (4, 1, 1)), atol=0)
 
 
-def test_positions_function_matches_the_solver_and_its_gradient(bar, solver):
+def test_rhs_and_the_adjoint_give_the_solver_and_its_gradient(bar, solver):
+    """positions = solve(rhs(q)) is the library's reconstruction; the chain rule through it (the adjoint solve,
+    then JAX's vector-Jacobian product of rhs) matches central differences."""
     feats = acap.features(bar.rest, bar.frames, bar.faces)
-    positions = control.positions_function(solver)
+    rhs = jax.jit(control.rhs_function(solver.geometry))
+
+    def positions(x):
+        return solver.solve(np.asarray(rhs(x), np.float64)[None])[0]
+
     q = jnp.asarray(feats[7], jnp.float32)
-    np.testing.assert_allclose(np.asarray(positions(q)), solver(feats[7])[0], atol=2e-6)
+    np.testing.assert_allclose(positions(q), solver(feats[7])[0], atol=2e-6)
     weights = jnp.asarray(np.random.default_rng(2).normal(size=(bar.n_verts, 3)), jnp.float32)
 
     def f(x):
-        return jnp.sum(positions(x) * weights)
+        return np.sum(positions(x) * np.asarray(weights, np.float64))
 
-    grad = np.asarray(jax.jit(jax.grad(f))(q), np.float64)
+    _, pullback = jax.vjp(control.rhs_function(solver.geometry), q)
+    grad = np.asarray(pullback(jnp.asarray(solver.adjoint(np.asarray(weights, np.float64)[None])[0],
+                                           jnp.float32))[0], np.float64)
     direction = np.random.default_rng(3).normal(size=q.shape)
     # f is linear in the S channels (T = R S): a central difference there is exact up to float32 rounding
     direction[:, :3] = 0.0
     eps = 1e-2
     fd = (float(f(q + eps * direction)) - float(f(q - eps * direction))) / (2 * eps)
     # f's float32 rounding: a sum of 3 V products with positions each rounded once, over the difference's 2 eps
-    p = np.abs(np.asarray(positions(q), np.float64))
+    p = np.abs(positions(q))
     rounding = sum_error(3 * bar.n_verts + 1, np.sum(p * np.abs(np.asarray(weights)))) / eps
     assert abs(np.sum(grad * direction) - fd) <= rounding
     # and in the rotation channels, against a float64 difference of the library's own solve
@@ -172,15 +180,16 @@ def test_a_basis_fitted_again_gets_a_fresh_fitter_and_fresh_training_weights(bar
     np.testing.assert_array_equal(again.code, new.code)
 
 
-def test_a_fit_stops_when_it_stalls_and_returns_its_lowest_iterate(bar, trained):
+def test_a_fit_started_at_its_minimum_stops_early_and_never_rises(bar, trained):
     """Started at the code that decodes to the targets, the objective cannot go below its start's data term (zero)
-    plus the prior: the fit stalls and stops early, and what it returns is never above where it started."""
+    plus the prior: the line search finds nothing lower and the fit stops early, and what it returns is never
+    above where it started."""
     z_true = trained.train_codes[4]
     target = trained.decode(z_true)[0]
     ctrl = control.farthest_point_samples(bar.rest, bar.faces, 20)
     fit = control.fit_model(trained, ctrl, target[ctrl], prior=1e-6, steps=500, start=z_true)
-    assert len(fit.loss) < 500                                  # stopped after STALL iterations without a decrease
-    assert fit.loss[-control.STALL:].min() >= fit.loss[:-control.STALL].min()   # none of the last went lower
+    assert len(fit.loss) < 500                                  # stopped before its iteration limit
+    assert np.all(np.diff(fit.loss) <= 0)                       # L-BFGS-B accepts only iterates that descend
     # the data term at the returned code, the translation eliminated, is at most the lowest objective seen
     x = fit.positions[ctrl] - fit.positions[ctrl].mean(axis=0)
     y = target[ctrl] - target[ctrl].mean(axis=0)

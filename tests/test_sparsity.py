@@ -64,6 +64,22 @@ def test_centres_match_numpy_argmax_of_vertex_blocks():
         sparsity.centres(jnp.asarray(c), V, MU + 1)
 
 
+def test_centres_are_the_hosts_and_compiled_code_takes_them_as_an_argument():
+    """Eq. 6 on the host: a traced C is refused with a message saying what to do; omega given the host's centres
+    inside jax.jit is omega computed eagerly (the same centres, the same rows of Lambda); given other centres it
+    is another number (the argument is used)."""
+    c, lam = jnp.asarray(toy_c(seed=2), jnp.float32), jnp.asarray(toy_lambda(), jnp.float32)
+    with pytest.raises(MeshError, match="pass them in"):
+        jax.jit(lambda c: sparsity.centres(c, V, MU))(c)
+    cent = sparsity.centres(c, V, MU)
+    assert isinstance(cent, np.ndarray) and cent.dtype == np.int32
+    jitted = jax.jit(sparsity.omega)
+    # the same gather and the same sums, compiled or not: float32 rounding of V MU + V + K terms at most
+    np.testing.assert_allclose(float(jitted(c, lam, cent)), float(sparsity.omega(c, lam)),
+                               rtol=2 * sum_error(V * MU + V + K, 1.0))
+    assert float(jitted(c, lam, (cent + 1) % V)) != pytest.approx(float(sparsity.omega(c, lam)), rel=1e-3)
+
+
 def test_component_norms_match_numpy():
     c = toy_c(zero_blocks=[(0, 0)])
     np.testing.assert_allclose(sparsity.component_norms(jnp.asarray(c), V),

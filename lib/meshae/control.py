@@ -10,9 +10,12 @@ b = M T and the reconstruction solve p = S b + c of :class:`meshae.acap.Reconstr
 translation of the reconstruction (eliminated in closed form: t = mean_c (y_c - x_c)), and the small ``prior``
 keeps an under-determined code (fewer constraints than unknowns) near the training codes.
 
-Differentiating through the solve: S is linear and L symmetric, so the backward pass of ``p = S b`` is
-``S^T g``, one more solve against the *same* factor (:meth:`meshae.acap.ReconstructionSolver.adjoint`). The
-solve runs in scipy through :func:`jax.pure_callback` with a :func:`jax.custom_vjp`; the rest is plain JAX.
+Differentiating through the solve: ``p = S b + c`` is affine and L symmetric, so the backward pass of the solve
+is ``S^T g``, one more solve against the *same* factor (:meth:`meshae.acap.ReconstructionSolver.adjoint`). The
+decoder and ``b = M T`` are JAX (:func:`rhs_function`, differentiated by :func:`jax.vjp`); the solve and its
+adjoint run in scipy between the compiled pieces, and scipy's L-BFGS-B drives the fit. No compiled program calls
+back into Python (a callback reading its argument waits for XLA's thread pool, which on one CPU core is the
+thread that waits for the callback).
 
 :func:`farthest_point_samples` picks the control vertices as the paper does: the first at random, each next one
 the vertex farthest, in geodesic distance on the surface, from those already chosen.
@@ -29,20 +32,15 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
+import scipy.optimize
 from jax.experimental import sparse as jsparse
 
 from . import acap, geodesic
 from .errors import MeshError
 from .network import decode_scaled
 
-#: Control points are padded (and masked) to a multiple of this many, so that one compiled L-BFGS iteration
-#: serves every count up to it.
-PAD = 64
-#: A fit stops after this many L-BFGS iterations in a row without a decrease of the objective (in its float32
-#: arithmetic): the line search has stopped finding lower values, and each further iteration costs its most
-#: evaluations. It returns the lowest iterate it evaluated.
-STALL = 3
+#: float32's machine epsilon: the decoder's arithmetic, below whose resolution the fit stops.
+EPS32 = float(np.finfo(np.float32).eps)
 
 # Compiled fitters and training weights, per model or fitted basis: kept here, not on the objects, and dropped
 # when the object is garbage collected or (a basis) fitted again, which replaces its components array.
@@ -95,46 +93,27 @@ def gradients_jax(feats):
     return R @ S
 
 
-def positions_function(solver: acap.ReconstructionSolver):
-    """``positions(feats) -> (V, 3)`` for unscaled features (V, 9) in JAX, differentiable: T, b = M T, the solve.
-
-    The sparse right-hand-side operator M is a :class:`jax.experimental.sparse.BCOO`; the solve is the scipy
-    factor of ``solver`` (forward and backward, see the module docstring).
+def rhs_function(geometry: acap.RestGeometry):
+    """``rhs(feats) -> b (V, 3)`` in JAX, differentiable: the right-hand side ``b = M T`` of the ACAP solve for
+    unscaled features (V, 9), T = :func:`gradients_jax`, M the sparse operator of :func:`meshae.acap.rhs_operator`
+    (a :class:`jax.experimental.sparse.BCOO`). The positions are ``solver.solve(b[None])[0]`` (scipy, on the
+    host); a gradient g of the positions comes back to b as ``solver.adjoint(g[None])[0]``.
     """
-    n = solver.geometry.n_verts
-    M = jsparse.BCOO.from_scipy_sparse(acap.rhs_operator(solver.geometry).astype(np.float32))
-    shape = jax.ShapeDtypeStruct((n, 3), jnp.float32)
+    n = geometry.n_verts
+    M = jsparse.BCOO.from_scipy_sparse(acap.rhs_operator(geometry).astype(np.float32))
 
-    def _forward(b):
-        return solver.solve(np.asarray(b, np.float64)[None])[0].astype(np.float32)
-
-    def _backward(g):
-        return solver.adjoint(np.asarray(g, np.float64)[None])[0].astype(np.float32)
-
-    @jax.custom_vjp
-    def solve(b):
-        return jax.pure_callback(_forward, shape, b)
-
-    def solve_fwd(b):
-        return solve(b), None
-
-    def solve_bwd(_, g):
-        return (jax.pure_callback(_backward, shape, g),)
-
-    solve.defvjp(solve_fwd, solve_bwd)
-
-    def positions(feats):
+    def rhs(feats):
         T = gradients_jax(feats)                              # (V, 3, 3): T[i, alpha, beta]
         planar = jnp.transpose(T, (2, 0, 1)).reshape(3 * n, 3)  # row beta * V + i, column alpha
-        return solve(M @ planar)
+        return M @ planar
 
-    return positions
+    return rhs
 
 
 @dataclass(frozen=True)
 class ControlFit:
     """Result of a control-point fit (:func:`code_fitter`): ``code`` (K,), ``positions`` (V, 3) (translated
-    onto the targets), ``loss`` per iteration (the objective before each update), ``control_error`` (RMS
+    onto the targets), ``loss`` the objective at the start and after each iteration, ``control_error`` (RMS
     distance at the control points, in the data's units), ``seconds``."""
 
     code: np.ndarray
@@ -144,36 +123,29 @@ class ControlFit:
     seconds: float
 
 
-def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
+def code_fitter(features_of, n_code: int, solver: acap.ReconstructionSolver, *, prior: float = 1e-3):
     """A function ``fit(control, targets, code_mean=None, code_std=None, steps=60, start=None) -> ControlFit``
     that finds the code whose decoded shape meets the targets at the control vertices (the module's objective).
 
     ``features_of(code (K,)) -> (V, 9)`` unscaled features in JAX (a decoder, or a linear basis in feature space);
-    ``positions_of`` from :func:`positions_function`. In ``fit``: ``control`` (C,) vertex indices, ``targets``
+    ``solver`` the reconstruction solve of the mesh. In ``fit``: ``control`` (C,) vertex indices, ``targets``
     (C, 3); ``code_mean``, ``code_std`` (K,) of the training codes (the prior's centre and scale; default 0
-    and 1); ``start`` (K,) the code to start from (default ``code_mean``). L-BFGS (optax, zoom line search) for
-    at most ``steps`` iterations (fewer when it stalls, :data:`STALL`), one jit-compiled iteration reused for
-    every fit with up to :data:`PAD` control points (more: one compilation per multiple of it).
+    and 1); ``start`` (K,) the code to start from (default ``code_mean``).
+
+    The unknown is u = (z - code_mean) / code_std. Each evaluation of the objective and its gradient: b(u) through
+    the decoder (compiled), x = S b + c (scipy), the objective and dE/dx on the host in float64, S^T dE/dx
+    (scipy), and the decoder's vector-Jacobian product (compiled). scipy's L-BFGS-B runs at most ``steps``
+    iterations, fewer when its line search finds no lower value (the float32 decoder's rounding is the floor).
     """
-    def objective(u, mean, std, idx, y, mask):
-        x = positions_of(features_of(mean + std * u))[idx]
-        d = (y - x) * mask[:, None]
-        count = jnp.sum(mask)
-        d = (d - jnp.sum(d, axis=0) / count) * mask[:, None]  # the best translation, in closed form
-        return jnp.sum(d * d) / count + prior * jnp.mean(u * u)
+    rhs = rhs_function(solver.geometry)
 
-    opt = optax.lbfgs()
+    def forward(u, mean, std):
+        return rhs(features_of(mean + std * u))
 
-    @jax.jit
-    def iteration(u, state, mean, std, idx, y, mask):
-        def loss(v):
-            return objective(v, mean, std, idx, y, mask)
-        value, grad = optax.value_and_grad_from_state(loss)(u, state=state)
-        updates, state = opt.update(grad, state, u, value=value, grad=grad, value_fn=loss)
-        return optax.apply_updates(u, updates), state, value
-
-    decode = jax.jit(lambda u, mean, std: positions_of(features_of(mean + std * u)))
-    value_at = jax.jit(objective)
+    # b and its pullback in one compiled call: the pullback (a jax.tree_util.Partial of the residuals) is returned
+    # and applied by a second, so the gradient does not compute the forward pass again
+    linearised = jax.jit(lambda u, mean, std: jax.vjp(lambda v: forward(v, mean, std), u))
+    pull = jax.jit(lambda pullback, g: pullback(g)[0])
 
     def fit(control, targets, code_mean=None, code_std=None, steps: int = 60, start=None) -> ControlFit:
         control = np.asarray(control, np.int64)
@@ -184,33 +156,42 @@ def code_fitter(features_of, n_code: int, positions_of, *, prior: float = 1e-3):
         mean = jnp.zeros(n_code, jnp.float32) if code_mean is None else jnp.asarray(code_mean, jnp.float32)
         std = (jnp.ones(n_code, jnp.float32) if code_std is None
                else jnp.maximum(jnp.asarray(code_std, jnp.float32), 1e-6))
-        # padded to a multiple of PAD points (masked), so that one compilation serves many control-point counts
-        size = -(-len(control) // PAD) * PAD
-        idx = jnp.asarray(np.pad(control, (0, size - len(control))))
-        y = jnp.asarray(np.pad(targets, ((0, size - len(control)), (0, 0))), jnp.float32)
-        mask = jnp.asarray(np.arange(size) < len(control), jnp.float32)
         started = time.perf_counter()
-        u = (jnp.zeros(n_code, jnp.float32) if start is None
-             else (jnp.asarray(start, jnp.float32).reshape(n_code) - mean) / std)
-        # optax's initial state has weakly typed scalars, its updates strongly typed ones: cast them, or the second
-        # iteration compiles the whole L-BFGS step again
-        state = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf, leaf.dtype), opt.init(u))
-        history, best, stalled = [], (np.inf, u), 0
-        for _ in range(steps):
-            new, state, value = iteration(u, state, mean, std, idx, y, mask)
-            history.append(float(value))               # the objective at u, before the update
-            best, stalled = ((history[-1], u), 0) if history[-1] < best[0] else (best, stalled + 1)
-            if stalled == STALL:
-                break
-            u = new
-        else:                                          # every step ran: the last update is not evaluated yet
-            last = float(value_at(u, mean, std, idx, y, mask))
-            best = (last, u) if last < best[0] else best
-        u = best[1]
-        code = np.asarray(mean + std * u, np.float64)
-        x = np.asarray(decode(u, mean, std), np.float64)
+        u0 = (np.zeros(n_code) if start is None
+              else (np.asarray(start, np.float64).reshape(n_code) - np.asarray(mean)) / np.asarray(std))
+
+        def positions(u):
+            b, pullback = linearised(jnp.asarray(u, jnp.float32), mean, std)
+            return solver.solve(np.asarray(b, np.float64)[None])[0], pullback
+
+        def objective(u):
+            x, pullback = positions(u)
+            d = targets - x[control]
+            d -= d.mean(axis=0)                              # the best translation, in closed form
+            dx = np.zeros_like(x)
+            np.add.at(dx, control, -2.0 * d / len(control))  # centring is a projection: dE/dx_c = -2 (P d)_c / C
+            g = pull(pullback, jnp.asarray(solver.adjoint(dx[None])[0], jnp.float32))
+            value = np.sum(d * d) / len(control) + prior * np.mean(u * u)
+            return value, np.asarray(g, np.float64) + 2.0 * prior * u / n_code
+
+        history = [objective(u0)[0]]
+        scale = history[0] if history[0] > 0 else 1.0
+
+        def scaled(u):          # the objective relative to where it starts, so that ftol is relative to that too
+            value, grad = objective(u)
+            return value / scale, grad / scale
+
+        # the decoder is float32: a decrease below float32's resolution of the starting objective is rounding,
+        # not progress, and a line search that looks for one evaluates maxls times in vain
+        result = scipy.optimize.minimize(
+            scaled, u0, jac=True, method="L-BFGS-B",
+            callback=lambda intermediate_result: history.append(float(intermediate_result.fun) * scale),
+            options={"maxiter": int(steps), "ftol": EPS32, "gtol": 0.0})
+        u = result.x if result.fun * scale <= history[0] else u0
+        x = positions(u)[0]
         x += (targets - x[control]).mean(axis=0)
         error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
+        code = np.asarray(mean, np.float64) + np.asarray(std, np.float64) * u
         return ControlFit(code, x, np.asarray(history, np.float64), error, time.perf_counter() - started)
 
     return fit
@@ -255,7 +236,7 @@ def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60, 
         raise MeshError("this model holds no training codes (model.train_codes); the control-point fit starts "
                         "from their mean")
     fitter = _memo(model, ("control_fitter", prior), lambda: code_fitter(
-        model_features_function(model), model.n_components, positions_function(model.solver()), prior=prior))
+        model_features_function(model), model.n_components, model.solver(), prior=prior))
     return fitter(control, targets, codes.mean(axis=0), _spread(codes, isotropic), steps, start)
 
 
@@ -311,7 +292,7 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
         error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
         return ControlFit(w, x, np.array([]), error, time.perf_counter() - started)
     fitter = _memo(method, ("control_fitter", prior), lambda: code_fitter(
-        _affine_features(method), K, positions_function(method.solver()), prior=prior))
+        _affine_features(method), K, method.solver(), prior=prior))
     return fitter(control, targets, mean, std, steps, start)
 
 
@@ -347,4 +328,4 @@ def _memo(owner, key, make):
 
 
 __all__ = ["ControlFit", "code_fitter", "farthest_point_samples", "fit_linear", "fit_model", "gradients_jax",
-           "model_features_function", "positions_function"]
+           "model_features_function", "rhs_function"]

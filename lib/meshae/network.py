@@ -19,8 +19,8 @@ The loss (Eq. 8), with the authors' weights::
     L = (1/B) sum_m ||X_hat_m - X_m||^2 + lambda1 Omega(C) + lambda2 V(Z),    lambda1 = lambda2 = 0.5
 
 where the squared error sums over vertices and the 9 channels, Omega is Eq. 4 with the centres of Eq. 6
-recomputed from C at every step (:func:`meshae.sparsity.omega`, Lambda of Eq. 5 from the normalised heat
-geodesics), and V(Z) is the hinge the authors ran in place of the printed Eq. 7
+recomputed from C at every step (:func:`meshae.sparsity.omega`; on the host, passed to the compiled step), Lambda
+of Eq. 5 from the normalised heat geodesics, and V(Z) is the hinge the authors ran in place of the printed Eq. 7
 (:func:`meshae.sparsity.z_penalty`, theta = 5).
 
 - :func:`init_params`: the authors' random start; :func:`init_params_pca`: the linear solution (an opt-in
@@ -125,21 +125,23 @@ def decode_scaled(params: dict, op: conv.NeighbourMeanOperator, Z):
     return y
 
 
-def loss_terms(params: dict, op, lam, X, *, lambda1: float = 0.5, lambda2: float = 0.5, theta: float = 5.0) -> dict:
+def loss_terms(params: dict, op, lam, X, *, lambda1: float = 0.5, lambda2: float = 0.5, theta: float = 5.0,
+               centre=None) -> dict:
     """Every term of Eq. 8 for scaled features X (B, V, 9): a dict of scalars (keys :data:`LOSS_TERMS`).
 
     reconstruction = (1/B) sum_m sum_{i, c} (X_hat - X)^2; omega = Eq. 4 with ``lam`` the (V, V) Lambda matrix;
-    z_penalty = the hinge of Eq. 7; total = reconstruction + lambda1 omega + lambda2 z_penalty. This is the
+    z_penalty = the hinge of Eq. 7; total = reconstruction + lambda1 omega + lambda2 z_penalty. ``centre``: Eq. 6's
+    (K,) centres of ``params["C"]`` (:func:`meshae.sparsity.centres`; computed here when None). This is the
     plain composition (:func:`encode_scaled`, :func:`decode_scaled`); training uses :func:`training_terms`,
     the same numbers computed in a cheaper order.
     """
     Z = encode_scaled(params, op, X)
-    return _terms(params, lam, X, Z, decode_scaled(params, op, Z), lambda1, lambda2, theta)
+    return _terms(params, lam, X, Z, decode_scaled(params, op, Z), lambda1, lambda2, theta, centre)
 
 
-def _terms(params, lam, X, Z, X_hat, lambda1, lambda2, theta):
+def _terms(params, lam, X, Z, X_hat, lambda1, lambda2, theta, centre):
     rec = jnp.sum(jnp.square(X_hat - X)) / X.shape[0]
-    om = sparsity.omega(params["C"], lam)
+    om = sparsity.omega(params["C"], lam, centre)
     zp = sparsity.z_penalty(Z, theta)
     return {"total": rec + lambda1 * om + lambda2 * zp, "reconstruction": rec, "omega": om, "z_penalty": zp}
 
@@ -156,7 +158,7 @@ def _channels(x, w):
 
 
 def training_terms(params: dict, op, lam, X, XX, *, lambda1: float = 0.5, lambda2: float = 0.5,
-                   theta: float = 5.0) -> dict:
+                   theta: float = 5.0, centre=None) -> dict:
     """:func:`loss_terms` of X (B, V, 9), reordered for speed (the same values up to float32 rounding).
 
     ``XX`` is ``stacked_input(op, X)`` (B, V, 18). Two exact rewrites of Eqs. 1-3, each an instance of linearity:
@@ -183,7 +185,7 @@ def training_terms(params: dict, op, lam, X, XX, *, lambda1: float = 0.5, lambda
     y = jnp.tanh((Z @ decoded.reshape(K, -1)).reshape(n, n_verts, MU) + dec_b[-1])
     for depth in reversed(range(len(layers) - 1)):
         y = jnp.tanh(conv.conv_transposed(layers[depth], op, y, dec_b[depth]))
-    return _terms(params, lam, X, Z, y, lambda1, lambda2, theta)
+    return _terms(params, lam, X, Z, y, lambda1, lambda2, theta, centre)
 
 
 def decoded_spread(params: dict, op, X) -> float:

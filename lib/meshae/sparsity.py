@@ -7,7 +7,8 @@ written C_k^i; the authors' code groups C the same way (``reshape(V, mu, K)``
 of their (mu V, K) matrix, which is our C transposed).
 
 - :func:`support_weights`, Eq. 5: Lambda from normalised geodesic distances.
-- :func:`centres`, Eq. 6: c_k, the vertex where component k is largest.
+- :func:`centres`, Eq. 6: c_k, the vertex where component k is largest (on the host; compiled code takes
+  them as an argument).
 - :func:`omega`, Eq. 4: the geodesically weighted group sparsity of C.
 - :func:`z_penalty`, Eq. 7 as the authors ran it (a hinge), against the C/alpha,
   alpha Z scaling ambiguity.
@@ -66,67 +67,78 @@ def component_norms(C, n_verts: int):
     return _safe_norm(_split(C, n_verts))
 
 
-def centres(C, n_verts: int, mu: int):
-    """Eq. 6: c_k = argmax_i ||C_k^i||_2, the centre vertex of each component, (K,) int32.
+def centres(C, n_verts: int, mu: int) -> np.ndarray:
+    """Eq. 6: c_k = argmax_i ||C_k^i||_2, the centre vertex of each component, (K,) int32, on the host.
 
-    C: (K, mu V). No gradient flows through the argmax (``stop_gradient``): the centre
-    is a discrete choice, recomputed from the current C at every training step as the
-    authors' code does (``docs/authors-code.md``, "Loss").
+    C: (K, mu V), a concrete array (not a tracer: see below). No gradient flows through the argmax, a discrete
+    choice recomputed from the current C at every training step as the authors' code does
+    (``docs/authors-code.md``, "Loss").
 
-    Why on the host, in float64: Omega jumps where two vertices tie for a component's
-    largest norm, and training drives components towards such ties. A float32 sum of
-    squares rounds differently in every compiled program (fusion, fused multiply-adds,
-    the instruction set), so the training step and a later evaluation of the same C
-    could pick different centres and disagree on Eq. 8 by far more than rounding.
-    :func:`_argmax_squared_norms` gives every program the same centres.
+    Why on the host, in float64: Omega jumps where two vertices tie for a component's largest norm, and
+    training drives components towards such ties. A float32 sum of squares rounds differently in every compiled
+    program (fusion, fused multiply-adds, the instruction set), so the training step and a later evaluation of
+    the same C could pick different centres and disagree on Eq. 8 by far more than rounding. Here each square
+    is exact in float64 and the channels are summed in a fixed order (elementwise IEEE operations), so every
+    machine picks the same centres. Why not a host callback inside the compiled step: on one CPU core XLA's
+    thread pool has one thread, and a callback reading its argument waits for that thread, which waits for the
+    callback. Compiled code takes the centres as an argument instead (``centre=`` of :func:`omega`).
     """
-    split = _split(jax.lax.stop_gradient(C), n_verts)
-    if split.shape[2] != mu:
-        raise MeshError(f"C has shape {jnp.shape(C)}: that is mu = {split.shape[2]} for V = {n_verts}, not {mu}")
-    shape = jax.ShapeDtypeStruct(split.shape[:1], jnp.int32)
-    return jax.pure_callback(_argmax_squared_norms, shape, split, vmap_method="sequential")
-
-
-def _argmax_squared_norms(split) -> np.ndarray:
-    """argmax_i sum_c C_k^i[c]^2 for (K, V, mu) float32 C: each square exact in float64, summed channel by
-    channel in a fixed order (elementwise IEEE operations, so bitwise the same on every machine)."""
-    x = np.asarray(split, np.float64)
+    if isinstance(C, jax.core.Tracer):
+        raise MeshError("sparsity.centres runs on the host: inside jax.jit or jax.grad, compute them from the "
+                        "concrete C first and pass them in (omega(C, lam, centre=...))")
+    x = np.asarray(C, np.float64)
+    if x.ndim != 2 or n_verts <= 0 or x.shape[1] != n_verts * mu:
+        raise MeshError(f"C must be (K, mu * V) with V = {n_verts} and mu = {mu}, got shape {x.shape}")
+    x = x.reshape(x.shape[0], n_verts, mu)
     sq = x[..., 0] * x[..., 0]
-    for c in range(1, x.shape[-1]):
+    for c in range(1, mu):
         sq = sq + x[..., c] * x[..., c]
     return np.argmax(sq, axis=1).astype(np.int32)
 
 
-def _norms_and_centre_weights(C, lam):
-    """||C_k^i||_2 and Lambda_{i, c_k} (Eq. 6's centre c_k), both (K, V), from C (K, mu V) and the (V, V) lam."""
+def _centres_of(C, n_verts: int):
+    """Eq. 6's centres for the functions below: the host's (:func:`centres`) where C is concrete; inside a JAX
+    transformation, the argmax of the float32 norms in the graph (the same vertex except where two norms tie
+    to float32 rounding; the library's training and evaluation pass the host's centres instead)."""
+    if isinstance(C, jax.core.Tracer):
+        return jnp.argmax(component_norms(jax.lax.stop_gradient(C), n_verts), axis=1)
+    return centres(C, n_verts, jnp.shape(C)[1] // n_verts)
+
+
+def _norms_and_centre_weights(C, lam, centre=None):
+    """||C_k^i||_2 and Lambda_{i, c_k} (Eq. 6's centre c_k, given or computed), both (K, V), from C (K, mu V) and
+    the (V, V) lam."""
     lam = jnp.asarray(lam)
     n_verts = lam.shape[0]
     if lam.ndim != 2 or lam.shape[1] != n_verts:
         raise MeshError(f"lam must be the (V, V) Lambda matrix, got shape {lam.shape}")
-    return component_norms(C, n_verts), lam[centres(C, n_verts, jnp.shape(C)[1] // n_verts)]
+    norms = component_norms(C, n_verts)
+    return norms, lam[_centres_of(C, n_verts) if centre is None else centre]
 
 
-def omega(C, lam):
+def omega(C, lam, centre=None):
     """Eq. 4: Omega(C) = (1/K) sum_k sum_i Lambda_{i, c_k} ||C_k^i||_2.
 
     C: (K, mu V); lam: the precomputed (V, V) Lambda matrix (:func:`support_weights`
     of the normalised geodesic distances; symmetric, so its row c_k is Lambda_{., c_k}).
-    The centres c_k (Eq. 6) are taken from the current C; the Lambda row of component k
-    is the row of ``lam`` at c_k. Returns a scalar, differentiable in C (not through c_k).
+    centre: the (K,) centres c_k of Eq. 6, :func:`centres` of the current C (computed here when None); the
+    Lambda row of component k is the row of ``lam`` at c_k. Returns a scalar, differentiable in C (not through
+    c_k).
     """
-    norms, rows = _norms_and_centre_weights(C, lam)
+    norms, rows = _norms_and_centre_weights(C, lam, centre)
     return jnp.mean(jnp.sum(rows.astype(norms.dtype) * norms, axis=1))
 
 
-def support_share(C, lam):
+def support_share(C, lam, centre=None):
     """The share of each component's squared norm inside its support: (K,), each in [0, 1].
 
     share_k = sum_i [Lambda_{i, c_k} < 1] ||C_k^i||^2 / sum_i ||C_k^i||^2, with c_k the centre of Eq. 6 and
     Lambda_{i, c_k} < 1 where vertex i lies within d_max of it (Eq. 5): 1 when the whole component lies within
     d_max of its centre, less by the fraction of its squared norm beyond. C: (K, mu V); lam: the (V, V) Lambda
-    matrix. A component that is exactly zero has no support to speak of: share 0 (not NaN).
+    matrix; centre: the (K,) c_k, as for :func:`omega`. A component that is exactly zero has no support to speak
+    of: share 0 (not NaN).
     """
-    norms, rows = _norms_and_centre_weights(C, lam)
+    norms, rows = _norms_and_centre_weights(C, lam, centre)
     sq, inside = jnp.square(norms), rows < 1
     total = jnp.sum(sq, axis=1)
     return jnp.where(total > 0, jnp.sum(jnp.where(inside, sq, 0.0), axis=1) / jnp.where(total > 0, total, 1.0), 0.0)

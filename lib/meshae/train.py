@@ -48,7 +48,7 @@ import optax
 from . import acap, conv, geodesic, sparsity
 from .errors import MeshError
 from .model import Model, read_arrays, write_arrays
-from .network import LOSS_TERMS, decoded_spread, init_params, init_params_pca, stacked_input, training_terms
+from .network import LOSS_TERMS, MU, decoded_spread, init_params, init_params_pca, stacked_input, training_terms
 from .sequence import MeshSequence, SuspectFramesWarning, collapsed_to_a_point, suspect_frames
 from .validate import as_sequence, check_features, check_int, check_positive
 
@@ -111,17 +111,16 @@ def split_random(n: int, *, n_test: int, seed: int = 0, reference: int | None = 
 
 # --- the optimisers -----------------------------------------------------------------------------------------
 
-def _total(params, op, lam, X, XX, hyper):
-    terms = training_terms(params, op, lam, X, XX, **dict(hyper))
+def _total(params, op, lam, X, XX, centre, hyper):
+    terms = training_terms(params, op, lam, X, XX, centre=centre, **dict(hyper))
     return terms["total"], terms
 
 
 # The compiled pieces of a step are module-level functions, the optimiser and the loss weights static arguments,
 # not closures made per run: a second fit of the same shapes, loss weights and optimiser (a test suite, a sweep
-# over seeds) reuses the compiled programs instead of compiling them again.
-_loss_and_grad = jax.jit(jax.value_and_grad(_total, has_aux=True), static_argnums=5)
-_loss_terms = jax.jit(lambda params, op, lam, X, XX, hyper: _total(params, op, lam, X, XX, hyper)[1],
-                      static_argnums=5)
+# over seeds) reuses the compiled programs instead of compiling them again. None calls back into Python: Eq. 6's
+# centres are computed on the host before each step and passed in (why, :func:`meshae.sparsity.centres`).
+_loss_and_grad = jax.jit(jax.value_and_grad(_total, has_aux=True), static_argnums=6)
 
 
 @functools.lru_cache(maxsize=None)
@@ -137,32 +136,39 @@ def _adam_update(grads, opt_state, params, opt):
     return optax.apply_updates(params, updates), opt_state
 
 
-@functools.partial(jax.jit, static_argnums=(6, 7))
-def _lbfgs_update(params, opt_state, op, lam, X, XX, hyper, opt):
-    def value(p):
-        return _total(p, op, lam, X, XX, hyper)[0]
-    v, g = optax.value_and_grad_from_state(value)(params, state=opt_state)
-    updates, opt_state = opt.update(g, opt_state, params, value=v, grad=g, value_fn=value)
+@functools.partial(jax.jit, static_argnums=(8, 9))
+def _lbfgs_update(params, opt_state, value, grads, op, lam, X, XX, hyper, opt, centre):
+    def objective(p):
+        return _total(p, op, lam, X, XX, centre, hyper)[0]
+    updates, opt_state = opt.update(grads, opt_state, params, value=value, grad=grads, value_fn=objective)
     return optax.apply_updates(params, updates), opt_state
+
+
+def step_centres(params) -> np.ndarray:
+    """Eq. 6's centres (K,) of the parameters' C, on the host (:func:`meshae.sparsity.centres`): what a step's
+    Omega uses."""
+    C = np.asarray(jax.device_get(params["C"]))
+    n_verts = C.shape[1] // MU
+    return sparsity.centres(C, n_verts, MU)
 
 
 def make_step(opt, hyper: dict):
     """One Adam step of ``opt`` (e.g. :func:`make_optimizer`): ``step(params, opt_state, op, lam, X, XX) -> (params,
     opt_state, terms)``.
 
-    ``terms`` are the loss terms at the parameters *before* the update (what ``value_and_grad`` evaluates).
-    Two jit-compiled functions, the loss terms and gradient, then Adam's update, called one after the other:
-    compiled as one program, XLA fuses the update into the gradient's products, which makes the step slower on
-    the CPU.
+    ``terms`` are the loss terms at the parameters *before* the update (what ``value_and_grad`` evaluates), with
+    Eq. 6's centres of those parameters (:func:`step_centres`). Two jit-compiled functions, the loss terms and
+    gradient, then Adam's update, called one after the other: compiled as one program, XLA fuses the update into
+    the gradient's products, which makes the step slower on the CPU.
     """
     frozen = tuple(sorted(hyper.items()))
 
     def step(params, opt_state, op, lam, X, XX):
-        (_, terms), grads = _loss_and_grad(params, op, lam, X, XX, frozen)
+        (_, terms), grads = _loss_and_grad(params, op, lam, X, XX, step_centres(params), frozen)
         params, opt_state = _adam_update(grads, opt_state, params, opt)
         return params, opt_state, terms
 
-    step.hyper = frozen
+    step.hyper, step.grad, step.update = frozen, _loss_and_grad, _adam_update   # the pieces, for benchmarks/train.py
     return step
 
 
@@ -170,21 +176,22 @@ def make_lbfgs_step(opt, hyper: dict):
     """One L-BFGS iteration of ``opt`` (``optax.lbfgs()``, e.g. :func:`make_optimizer`): the same signature and
     ``terms`` as :func:`make_step`'s step.
 
-    The value and gradient at the current parameters come from the line search of the previous iteration
-    (``optax.value_and_grad_from_state``), so an iteration costs the line search's evaluations plus one forward
-    pass for the logged loss terms. When the line search finds no decrease, optax still moves to the last step
-    size it tried, where Eq. 8 can be higher (float rounding decides when, so it differs between instruction
-    sets): the logged loss then rises for a step and the search goes on from there. ``step.terms`` is that
-    forward pass, which :func:`fit` also uses to refuse such a step when it is the last one.
+    Each iteration evaluates Eq. 8 and its gradient at the current parameters with their own centres (Eq. 6),
+    then optax's zoom line search along the L-BFGS direction with those centres held. When the line search finds
+    no decrease, optax still moves to the last step size it tried, where Eq. 8 can be higher (float rounding
+    decides when, so it differs between instruction sets): the logged loss then rises for a step and the search
+    goes on from there. ``step.terms`` evaluates the loss terms alone, which :func:`fit` uses to refuse such a
+    step when it is the last one.
     """
     frozen = tuple(sorted(hyper.items()))
 
     def terms(params, op, lam, X, XX):
-        return _loss_terms(params, op, lam, X, XX, frozen)
+        return _loss_and_grad(params, op, lam, X, XX, step_centres(params), frozen)[0][1]
 
     def step(params, opt_state, op, lam, X, XX):
-        before = terms(params, op, lam, X, XX)
-        params, opt_state = _lbfgs_update(params, opt_state, op, lam, X, XX, frozen, opt)
+        centre = step_centres(params)
+        (value, before), grads = _loss_and_grad(params, op, lam, X, XX, centre, frozen)
+        params, opt_state = _lbfgs_update(params, opt_state, value, grads, op, lam, X, XX, frozen, opt, centre)
         return params, opt_state, before
 
     step.terms, step.hyper = terms, frozen
