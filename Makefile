@@ -44,12 +44,12 @@ test: lint
 # The suite as other processors run it: XLA compiled for AVX2 only and for SSE4.2 only (what a machine without
 # AVX-512, or an older one, gets), then pinned to one core (XLA's thread pools split products by the usable
 # cores). Float32 rounding differs in each; a tolerance that holds on one machine only fails here.
-PYTEST := MESHAE_FAST=1 $(PY) -m pytest $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) \
-	--nbmake-timeout=900 -p no:cacheprovider -q
+PORTABLE := $(SLOW_FIRST) notebooks tests --nbmake --nbmake-kernel=$(KERNEL) --nbmake-timeout=900 \
+	-p no:cacheprovider -q
 test-portable: lint
-	XLA_FLAGS=--xla_cpu_max_isa=AVX2 $(PYTEST) -n 2 --dist loadfile --no-loadscope-reorder
-	XLA_FLAGS=--xla_cpu_max_isa=SSE4_2 $(PYTEST) -n 2 --dist loadfile --no-loadscope-reorder
-	taskset -c 0 $(PYTEST)
+	MESHAE_FAST=1 XLA_FLAGS=--xla_cpu_max_isa=AVX2 $(PY) -m pytest $(PORTABLE) -n 2 --dist loadfile --no-loadscope-reorder
+	MESHAE_FAST=1 XLA_FLAGS=--xla_cpu_max_isa=SSE4_2 $(PY) -m pytest $(PORTABLE) -n 2 --dist loadfile --no-loadscope-reorder
+	MESHAE_FAST=1 taskset -c 0 $(PY) -m pytest $(PORTABLE)
 
 unit: install
 	MESHAE_FAST=1 $(PY) -m pytest tests

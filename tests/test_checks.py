@@ -46,13 +46,17 @@ def _row(rest, frames, faces, W, normal_weight=1.0, deformed_length=True, **wron
     return dA, (np.swapaxes(dB, -1, -2) if wrong.get("transposed") else dB)
 
 
-def _polar_no_det_fix(T):
-    U, sigma, Vt = np.linalg.svd(T)
-    return U @ Vt, np.swapaxes(Vt, -1, -2) @ (sigma[..., :, None] * Vt)
+def _polar_newton(T, iterations=60, inverse=True, side="left"):
+    """Newton's polar iteration as notebook 01 writes it, with switches that break it."""
+    X = np.asarray(T, float)
+    for _ in range(iterations):
+        X = 0.5 * (X + (np.swapaxes(np.linalg.inv(X), -1, -2) if inverse else np.linalg.inv(X)))
+    S = (T @ np.swapaxes(X, -1, -2)) if side == "right" else np.swapaxes(X, -1, -2) @ T
+    return X, 0.5 * (S + np.swapaxes(S, -1, -2))
 
 
 def _polar_flat_only(T):
-    return acap.polar(np.reshape(T, (-1, 3, 3)))
+    return _polar_newton(np.reshape(T, (-1, 3, 3)))
 
 
 def _propagate_never_sequence(w, theta, free, graph, root=0, sequence=True):
@@ -99,20 +103,14 @@ def _rhs_uniform(geom, T):
     return b
 
 
-def _conv_max_degree(params, faces, x):
-    A = mesh.adjacency(faces, x.shape[1])
-    D = np.asarray(A.sum(axis=1)).ravel()
-    mean = np.stack([A @ xb for xb in x]) / D.max()
+def _adjoint(params, faces, y, transpose_mean=True, transpose_weights=True, bias=False):
+    """The adjoint layer as notebook 04 writes it, with switches that break it."""
     p = {k: np.asarray(v, float) for k, v in params.items()}
-    return x @ p["w_point"].T + mean @ p["w_neighbour"].T + p["b"]
-
-
-def _conv_with_self(params, faces, x):
-    A = mesh.adjacency(faces, x.shape[1]) + np.eye(x.shape[1])
-    A = np.asarray(A)
-    mean = np.einsum("ij,bjd->bid", A / A.sum(axis=1, keepdims=True), x)
-    p = {k: np.asarray(v, float) for k, v in params.items()}
-    return x @ p["w_point"].T + mean @ p["w_neighbour"].T + p["b"]
+    A = mesh.adjacency(faces, y.shape[1])
+    M = sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A
+    M = M.T if transpose_mean else M
+    wp, wn = (p["w_point"], p["w_neighbour"]) if transpose_weights else (p["w_point"].T, p["w_neighbour"].T)
+    return y @ wp + np.stack([M @ yb for yb in y]) @ wn + (p["b"] @ p["w_point"] if bias else 0.0)
 
 
 def _centre_rows(C, d, channel_major=False):
@@ -167,38 +165,31 @@ def _components(model, codes, reference, farther=True, centre_from_rows=False):
             "distance": dist[pick, np.arange(K)][order], "center": centers[order], "positions": model.decode(latent)}
 
 
-def _eq9_forgets_reference(comps, weights):
+def _synthesis(model, comps, weights, unscale=True, reference=True, weight=True):
+    """Shape synthesis as notebook 08 writes it, with switches that break it."""
     by_index = {c.index: c for c in comps}
-    z = comps[0].reference_latent.copy()
+    z_r = comps[0].reference_latent
+    z = z_r.copy() if reference else np.zeros_like(z_r)
     for i, w in weights.items():
-        z[i] = by_index[i].latent[i] * w
-    return z
+        z[i] = z[i] + (by_index[i].latent[i] - z_r[i]) * (w if weight else 1.0)
+    X = np.asarray(net.decode_scaled(model.params, model.neighbour_operator(), z[None].astype(np.float32)))
+    feats = model.scaler.inverse_transform(X) if unscale else X.astype(np.float64)
+    return model.solver()(feats)[0]
 
 
-def _eq9_first_weight_only(comps, weights):
-    by_index = {c.index: c for c in comps}
-    z = comps[0].reference_latent.copy()
-    for i, w in list(weights.items())[:1]:
-        z[i] = z[i] + (by_index[i].latent[i] - z[i]) * w
-    return z
+def _adam(params, grads, state, step, learning_rate=1e-3, b1=0.9, b2=0.999, eps=1e-8, correct=True, root=True,
+          swap=False, eps_inside=False):
+    """Adam's step as notebook 06 writes it, with switches that break it."""
+    if swap:
+        b1, b2 = b2, b1
+    m = {k: b1 * state[0][k] + (1 - b1) * g for k, g in grads.items()}
+    v = {k: b2 * state[1][k] + (1 - b2) * g * g for k, g in grads.items()}
+    c1, c2 = (1 - b1 ** step, 1 - b2 ** step) if correct else (1.0, 1.0)
+    def denominator(v_hat):
+        return np.sqrt(v_hat + eps) if eps_inside else (np.sqrt(v_hat) if root else v_hat) + eps
 
-
-def _eq9_by_rank(comps, weights):
-    z = comps[0].reference_latent.copy()
-    for i, w in weights.items():
-        z[i] = z[i] + (comps[i].latent[i] - z[i]) * w
-    return z
-
-
-def _loss_mean_error(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
-    terms = dict(net.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
-    terms["reconstruction"] = terms["reconstruction"] / (X.shape[1] * X.shape[2])      # mean, not sum
-    terms["total"] = terms["reconstruction"] + lambda1 * terms["omega"] + lambda2 * terms["z_penalty"]
-    return terms
-
-
-def _loss_fixed_lambdas(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
-    return net.loss_terms(params, op, lam, X, theta=theta)
+    new = {k: params[k] - learning_rate * (m[k] / c1) / denominator(v[k] / c2) for k in params}
+    return new, (m, v)
 
 
 def _sted(truth, approx, faces, neighbourhood=2, change="relative", weighted=True, rings=None):
@@ -244,20 +235,26 @@ WRONG = {
     "normal_row": [lambda *a, **k: _row(*a, **k, uniform_omega=True), lambda *a, **k: _row(*a, **k, nu=1.0),
                    lambda *a, **k: _row(*a, **k, deformed=False), lambda *a, **k: _row(*a, **k, deformed=True),
                    lambda *a, **k: _row(*a, **k, transposed=True), lambda *a, **k: _row(*a, **k, degree_from_W=True)],
-    "polar": [_polar_no_det_fix, _polar_flat_only],
+    "polar": [lambda T: _polar_newton(T, inverse=False), lambda T: _polar_newton(T, iterations=4),
+              lambda T: _polar_newton(T, side="right"), _polar_flat_only],
     "propagate": [_propagate_never_sequence, _propagate_root_zero, _propagate_one_component],
     "features": [lambda R, S, f: _features(R, S, f, principal=True),
                  lambda R, S, f: _features(R, S, f, order=[(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]),
                  lambda R, S, f: _features(R, S, f, refine=False), lambda R, S, f: _features(R, S, f, sequence=False),
                  lambda R, S, f: _features(R, S, f, per_channel=True), lambda R, S, f: _features(R, S, f, widen=0.0)],
     "reconstruction_rhs": [_rhs_own_T_only, _rhs_uniform],
-    "convolution": [_conv_max_degree, _conv_with_self],
+    "adjoint": [lambda p, f, y: _adjoint(p, f, y, transpose_mean=False),
+                lambda p, f, y: _adjoint(p, f, y, transpose_weights=False),
+                lambda p, f, y: _adjoint(p, f, y, bias=True)],
     "support_weights": [_lambda_wrong_ramp, _lambda_fixed_range, _lambda_channel_major],
     "omega": [_omega_sum, _omega_squared],
-    "loss": [_loss_mean_error, _loss_fixed_lambdas],
+    "adam": [lambda *a, **k: _adam(*a, **k, correct=False), lambda *a, **k: _adam(*a, **k, root=False),
+             lambda *a, **k: _adam(*a, **k, swap=True)],
     "components": [lambda m, c, r: _components(m, c, r, farther=False),
                    lambda m, c, r: _components(m, c, r, centre_from_rows=True)],
-    "synthesis_code": [_eq9_forgets_reference, _eq9_first_weight_only, _eq9_by_rank],
+    "synthesis": [lambda m, c, w: _synthesis(m, c, w, unscale=False),
+                  lambda m, c, w: _synthesis(m, c, w, reference=False),
+                  lambda m, c, w: _synthesis(m, c, w, weight=False)],
     "sted_spatial": [lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, change="absolute"),
                      lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, change="vectors"),
                      lambda t, a, f, neighbourhood=2: _sted(t, a, f, neighbourhood, weighted=False),
@@ -323,12 +320,6 @@ def _one_check_fails(name, candidate, check_name):
     assert not report["passed"] and not by_name[check_name]["passed"], (check_name, by_name[check_name])
 
 
-def _loss_omega_and_hinge_swapped(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0):
-    terms = dict(net.loss_terms(params, op, lam, X, lambda1=lambda1, lambda2=lambda2, theta=theta))
-    terms["omega"], terms["z_penalty"] = terms["z_penalty"], terms["omega"]     # the total is still right
-    return terms
-
-
 def test_near_misses_fail_the_check_that_aims_at_them():
     """Each check is tight where it claims to be: an answer off by a little, or wrong in one case only, fails the
     check that names that property (not only some other check)."""
@@ -341,7 +332,8 @@ def test_near_misses_fail_the_check_that_aims_at_them():
     def row_wrong_at_zero(rest, frames, faces, W, normal_weight=1.0, **kw):   # wrong only at normal_weight = 0
         return ref["normal_row"](rest, frames, faces, W, normal_weight=normal_weight or 0.25, **kw)
     _one_check_fails("normal_row", row_wrong_at_zero, "normal_weight is honoured")
-    _one_check_fails("loss", _loss_omega_and_hinge_swapped, "every term, the authors' settings")
+    _one_check_fails("adam", lambda *a, **k: _adam(*a, **k, eps_inside=True), "learning_rate, b1, b2 and eps are "
+                     "honoured")
 
     def lambda_nan_at_inf(C, d, d_min=0.2, d_max=0.4):
         out = np.asarray(ref["support_weights"](C, d, d_min=d_min, d_max=d_max), float)
@@ -448,9 +440,9 @@ def test_an_exercise_without_checks_never_passes(monkeypatch):
 
 
 def test_a_failure_states_expected_obtained_and_tolerance():
-    report = checks.run_exercise("polar", _polar_no_det_fix)
+    report = checks.run_exercise("polar", lambda T: _polar_newton(T, iterations=4))
     first = next(c for c in report["checks"] if not c["passed"])
-    assert "det R" in first["message"]
+    assert "R^T R" in first["message"]
     assert first["expected"] and first["obtained"] and "1.0e-12" in first["tolerance"]
 
 
@@ -477,24 +469,21 @@ def test_assert_close_reports_the_worst_entry():
         checks.assert_close(np.zeros(2), np.zeros(3), "v", rtol=0, atol=0)
 
 
-def test_the_float64_eq1_of_the_checks_is_the_library_convolution():
+def test_the_float64_formulas_of_the_checks_are_the_library_layers():
+    """The checks' own Eq. 1 and its adjoint (numpy, float64) are conv.conv and conv.conv_transposed(adjoint=True)
+    run in float64: a wrong formula in the checks would fail every right answer."""
+    import jax
+
     verts, faces = checks._icosphere(1)
-    params = {k: np.asarray(v, np.float64) for k, v in conv.init_conv(__import__("jax").random.PRNGKey(0), 4, 3,
-                                                                          std=0.5).items()}
+    params = {k: np.asarray(v, np.float64) for k, v in conv.init_conv(jax.random.PRNGKey(0), 4, 3, std=0.5).items()}
     x = np.random.default_rng(0).normal(size=(2, len(verts), 4))
-    np.testing.assert_allclose(checks._eq1_float64(params, faces, x), checks._conv_reference(params, faces, x),
-                               rtol=1e-5, atol=1e-5)
-
-
-def test_the_loss_check_names_the_wrong_term_not_only_the_total():
-    def loss_terms(*args, **kwargs):
-        terms = dict(net.loss_terms(*args, **kwargs))
-        terms["reconstruction"] = terms["reconstruction"] / 100      # a mean where a sum is meant
-        terms["total"] = terms["reconstruction"] + 0.5 * terms["omega"] + 0.5 * terms["z_penalty"]
-        return terms
-
-    report = checks.run_exercise("loss", loss_terms)
-    assert not report["passed"] and report["checks"][0]["message"].startswith("reconstruction")
+    with jax.enable_x64():
+        op = conv.neighbour_mean_operator(faces, len(verts))
+        np.testing.assert_allclose(checks._eq1_float64(params, faces, x), np.asarray(conv.conv(params, op, x)),
+                                   rtol=1e-12, atol=1e-12)
+    y = np.random.default_rng(1).normal(size=(2, len(verts), 3))
+    np.testing.assert_allclose(checks._adjoint_float64(params, faces, y), checks._adjoint_reference(params, faces, y),
+                               rtol=1e-12, atol=1e-12)
 
 
 def test_a_write_into_a_sparse_matrix_inside_an_argument_fails():
@@ -525,16 +514,16 @@ def test_grade_prints_the_feedback_and_raises_unless_every_check_passes(capsys):
     checks.grade("polar", checks.EXERCISES["polar"].reference)
     assert "all 3 checks passed" in capsys.readouterr().out
     with pytest.raises(checks.ExerciseFailed) as info:
-        checks.grade("polar", _polar_no_det_fix)
+        checks.grade("polar", lambda T: _polar_newton(T, iterations=4))
     text = str(info.value)
-    assert "FAILED" in text and "det R" in text and "expected:" in text and "obtained:" in text and "tolerance:" in text
+    assert "FAILED" in text and "R^T R" in text and "expected:" in text and "obtained:" in text and "tolerance:" in text
 
     def stub(T):
         raise NotImplementedError()
 
     with pytest.raises(checks.ExerciseFailed, match="still raises NotImplementedError"):
         checks.grade("polar", stub)
-    with pytest.raises(checks.ExerciseFailed, match="no function polar"):
+    with pytest.raises(checks.ExerciseFailed, match="no function polar_newton"):
         checks.grade("polar", None)
 
 

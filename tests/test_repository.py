@@ -198,9 +198,12 @@ def _unchecked_shadows(code: str, library_names: set[str]) -> set[str]:
     for node in ast.walk(tree):
         func = getattr(node, "func", None)
         name = getattr(func, "id", getattr(func, "attr", ""))
-        if isinstance(node, ast.Call) and name == "assert_matches_library" and node.args \
-                and isinstance(node.args[0], ast.Name):
-            checked.add(node.args[0].id)
+        if isinstance(node, ast.Call) and name == "assert_matches_library" and node.args:
+            first = node.args[0]
+            if isinstance(first, ast.Call) and getattr(first.func, "id", "") == "float64" and first.args:
+                first = first.args[0]                      # assert_matches_library(float64(twin), ...)
+            if isinstance(first, ast.Name):
+                checked.add(first.id)
     return (defined & library_names) - checked
 
 
@@ -208,6 +211,8 @@ def test_the_single_source_check_catches_an_unchecked_twin():
     names = {"polar", "features"}
     assert _unchecked_shadows("def polar(T):\n    return T", names) == {"polar"}
     assert _unchecked_shadows("def polar(T):\n    return T\nassert_matches_library(polar, m.polar, 1)", names) == set()
+    wrapped = "def polar(T):\n    return T\nassert_matches_library(float64(polar), m.polar)"
+    assert _unchecked_shadows(wrapped, names) == set()
     assert _unchecked_shadows("def helper(T):\n    return T", names) == set()
 
 

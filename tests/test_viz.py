@@ -96,6 +96,19 @@ def test_clim_fixes_the_colour_range(sphere):
     np.testing.assert_allclose(right, _cmap_rgb("viridis", 0.5), atol=6)
 
 
+def test_the_automatic_colour_range_ends_on_round_numbers():
+    """A field from -0.99999 to 0.99998 gets the range (-1, 1), so the colour bar's middle label is 0, not a
+    rounding residue; the ends move by at most half a hundredth of the span's decade, and a range already round,
+    or one too narrow to round, is kept."""
+    near = viz._color_ranges([np.array([-0.99999, 0.3, 0.99998])], None)[0]
+    assert near == (-1.0, 1.0)
+    lo, hi = viz._color_ranges([np.array([-0.0008, 4.59])], None)[0]
+    assert abs(lo + 0.0008) <= 0.005 and abs(hi - 4.59) <= 0.005
+    assert viz._color_ranges([np.array([0.0, 1.0])], None)[0] == (0.0, 1.0)
+    assert viz._color_ranges([np.array([1.2345, 1.2346])], None)[0][1] > viz._color_ranges(
+        [np.array([1.2345, 1.2346])], None)[0][0]
+
+
 def test_constant_field_renders_at_the_colormap_middle(sphere):
     verts, faces = sphere
     image = viz.render_mesh(verts, faces, np.full(len(verts), 3.0), view="xy", lighting=False).image

@@ -96,11 +96,12 @@ def gradients_jax(feats):
 def rhs_function(geometry: acap.RestGeometry):
     """``rhs(feats) -> b (V, 3)`` in JAX, differentiable: the right-hand side ``b = M T`` of the ACAP solve for
     unscaled features (V, 9), T = :func:`gradients_jax`, M the sparse operator of :func:`meshae.acap.rhs_operator`
-    (a :class:`jax.experimental.sparse.BCOO`). The positions are ``solver.solve(b[None])[0]`` (scipy, on the
+    (a :class:`jax.experimental.sparse.BCOO`, float32, or float64 when made under ``jax.enable_x64()``). The
+    positions are ``solver.solve(b[None])[0]`` (scipy, on the
     host); a gradient g of the positions comes back to b as ``solver.adjoint(g[None])[0]``.
     """
     n = geometry.n_verts
-    M = jsparse.BCOO.from_scipy_sparse(acap.rhs_operator(geometry).astype(np.float32))
+    M = jsparse.BCOO.from_scipy_sparse(acap.rhs_operator(geometry).astype(jax.dtypes.canonicalize_dtype(np.float64)))
 
     def rhs(feats):
         T = gradients_jax(feats)                              # (V, 3, 3): T[i, alpha, beta]

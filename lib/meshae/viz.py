@@ -56,7 +56,7 @@ PANEL_LONG_SIDE = 480
 FILL = 0.92
 
 _TITLE_FONT_SIZE = 11
-_BAR_LEFT = 0.85   # the colour bar's left edge, as a fraction of the panel's width
+_BAR_LEFT = 0.84   # the colour bar's left edge, as a fraction of the panel's width
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -305,7 +305,14 @@ def _finite_range(fields):
         return (0.0, 1.0)
     lo, hi = float(values.min()), float(values.max())
     # a constant field: a range around it, so vtk's lookup table is not degenerate
-    return (lo - 0.5, hi + 0.5) if hi == lo else (lo, hi)
+    if hi == lo:
+        return (lo - 0.5, hi + 0.5)
+    # both ends rounded to a hundredth of the span's decade, so that the colour bar's evenly spaced labels are
+    # round numbers (a field from -0.99999 to 0.99998 labels its middle 0, not -5.95e-06); the colours move by
+    # at most half that hundredth
+    step = 10.0 ** np.floor(np.log10(hi - lo)) / 100
+    nice = (float(np.round(lo / step) * step), float(np.round(hi / step) * step))
+    return nice if nice[1] > nice[0] else (lo, hi)
 
 
 def _quiet_offscreen_warning():
@@ -343,9 +350,10 @@ def _add_shape(plotter, mesh, field, crange, k, *, show_bar, cmap, scalar_bar_ti
     bar_title = (scalar_bar_title or "") + " " * k
     plotter.add_mesh(mesh, scalars="scalars", cmap=cmap, clim=crange, interpolate_before_map=True,
                      nan_color="#bbbbbb", show_scalar_bar=show_bar,
-                     scalar_bar_args=dict(title=bar_title, color="black", vertical=True, position_x=0.85,
-                                          position_y=0.1, width=0.08, height=0.8, fmt="%.3g",
-                                          title_font_size=14, label_font_size=12), **style)
+                     # the bar's top (and its title above it) below the panel's title line
+                     scalar_bar_args=dict(title=bar_title, color="black", vertical=True, position_x=_BAR_LEFT,
+                                          position_y=0.06, width=0.08, height=0.7, fmt="%.3g",
+                                          title_font_size=12, label_font_size=12), **style)
 
 
 def check_view(view):

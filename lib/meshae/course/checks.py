@@ -370,41 +370,44 @@ def _row_rest_length(candidate):
                  "g'_i: the normal direction loses the scale s)", rtol=0, atol=1e-10 * s)
 
 
-# --- 01: polar ------------------------------------------------------------------------------------------------
+# --- 01: polar, by Newton's iteration --------------------------------------------------------------------------
 
 def _polar_inputs():
+    """40 matrices with det > 0: near-identity ones, a stretch, and one with singular values 10, 1 and 0.1."""
     rng = np.random.default_rng(2)
     T = np.eye(3) + 0.4 * rng.normal(size=(40, 3, 3))
-    T[20:] = T[20:] @ np.diag([1.0, -1.0, 1.0])          # orientation-reversing
-    T[0] = np.eye(3)
-    T[1] = np.diag([2.0, 0.5, 1.0])
+    T[np.linalg.det(T) < 0] = T[np.linalg.det(T) < 0] @ np.diag([1.0, -1.0, 1.0])
+    T[0], T[1] = np.eye(3), np.diag([2.0, 0.5, 1.0])
+    Q1, Q2 = _random_rotation(rng), _random_rotation(rng)
+    T[2] = Q1 @ np.diag([10.0, 1.0, 0.1]) @ Q2
     return T
 
 
 def _polar_properties(candidate):
     T = _polar_inputs()
-    R, S = _pair(candidate(T.copy()), "polar(T)")
+    R, S = _pair(candidate(T.copy()), "polar_newton(T)")
     R, S = _array(R, "R"), _array(S, "S")
-    assert_close(np.linalg.det(R) if R.shape == T.shape else R, np.ones(len(T)),
-                 "det R (R must be a proper rotation, also where det T < 0)", rtol=0, atol=1e-12)
-    assert_close(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), T.shape), "R^T R", rtol=0, atol=1e-12)
-    assert_close(S, np.swapaxes(S, -1, -2), "S against S^T (S must be symmetric)", rtol=0, atol=1e-12)
+    assert_close(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), T.shape), "R^T R (R must be orthogonal: "
+                 "iterate until X stops changing)", rtol=0, atol=1e-12)
+    assert_close(np.linalg.det(R), np.ones(len(T)), "det R (a proper rotation where det T > 0)", rtol=0,
+                 atol=1e-12)
+    assert_close(S, np.swapaxes(S, -1, -2), "S against S^T (S = R^T T must be symmetric)", rtol=0, atol=1e-12)
     assert_close(R @ S, T, "R S (must give back T)", rtol=0, atol=1e-12)
 
 
 def _polar_matches(candidate):
     T = _polar_inputs()
     R_e, S_e = acap.polar(T)
-    R, S = _pair(candidate(T.copy()), "polar(T)")
-    assert_close(R, R_e, "R against meshae.acap.polar (40 matrices, 20 of them orientation-reversing)",
+    R, S = _pair(candidate(T.copy()), "polar_newton(T)")
+    assert_close(R, R_e, "R against meshae.acap.polar's SVD (40 matrices, one with singular values 10, 1, 0.1)",
                  rtol=1e-10, atol=1e-12)
-    assert_close(S, S_e, "S against meshae.acap.polar", rtol=1e-10, atol=1e-12)
+    assert_close(S, S_e, "S against meshae.acap.polar's SVD", rtol=1e-10, atol=1e-12)
 
 
 def _polar_batched(candidate):
     T = _polar_inputs()[:24].reshape(2, 4, 3, 3, 3)
     R_e, S_e = acap.polar(T)
-    R, S = _pair(candidate(T.copy()), "polar(T) for T of shape (2, 4, 3, 3, 3)")
+    R, S = _pair(candidate(T.copy()), "polar_newton(T) for T of shape (2, 4, 3, 3, 3)")
     assert_close(R, R_e, "R for a (2, 4, 3, 3, 3) batch (any leading axes)", rtol=1e-10, atol=1e-12)
     assert_close(S, S_e, "S for a (2, 4, 3, 3, 3) batch", rtol=1e-10, atol=1e-12)
 
@@ -568,30 +571,52 @@ def _conv_params(d_in=4, d_out=3, seed=6):
             "b": rng.normal(size=d_out)}
 
 
-def _conv_mean(candidate):
+def _adjoint_float64(params, faces, y):
+    """L*(y) = y W_point + (M^T y) W_neighbour in float64 numpy, M = D^-1 A (the adjoint of Eq. 1's linear part)."""
+    p = {k: np.asarray(v, np.float64) for k, v in params.items()}
+    A = mesh.adjacency(faces, y.shape[1])
+    M = (A.multiply(1.0 / np.asarray(A.sum(axis=1)))).tocsr()
+    return y @ p["w_point"] + np.stack([M.T @ yb for yb in y]) @ p["w_neighbour"]
+
+
+def _adjoint_identity(candidate):
+    verts, faces = _icosphere(1)
+    params = _conv_params()
+    rng = np.random.default_rng(7)
+    x, y = rng.normal(size=(2, len(verts), 4)), rng.normal(size=(2, len(verts), 3))
+    lhs = float(np.vdot(_eq1_float64({**params, "b": np.zeros(3)}, faces, x), y))
+    assert_close(float(np.vdot(x, _array(candidate(params, faces.copy(), y.copy()), "L*(y)"))), lhs,
+                 "<x, L*(y)> against <L(x), y> on the icosphere (degrees 5 and 6; L without its bias)", rtol=1e-10,
+                 atol=0)
+
+
+def _adjoint_transposed_mean(candidate):
     verts, faces = _sheet(5, 4)
-    d = 3
-    params = {"w_point": np.zeros((d, d)), "w_neighbour": np.eye(d), "b": np.zeros(d)}
-    x = np.broadcast_to([[0.5, -2.0, 3.0]], (1, len(verts), d)).copy()
-    assert_close(candidate(params, faces.copy(), x), x, "W_point = 0, W_neighbour = I on a constant field (the "
-                 "neighbour term is the 1-ring *mean*: it must pass a constant through, boundary vertices too)",
-                 rtol=0, atol=1e-6)
+    params = _conv_params()
+    y = np.random.default_rng(8).normal(size=(2, len(verts), 3))
+    expected = _adjoint_float64(params, faces, y)
+    assert_close(candidate(params, faces.copy(), y.copy()), expected, "L*(y) on a sheet with a boundary (degrees 2 "
+                 "to 6: M^T weighs neighbour j of vertex i by 1/D_j, not 1/D_i)", rtol=1e-10,
+                 atol=1e-12 * np.abs(expected).max())
 
 
-def _conv_matches(candidate):
-    for label, (verts, faces) in (("the icosphere (degrees 5 and 6)", _icosphere(1)),
-                                  ("a sheet with a boundary (degrees 2 to 6)", _sheet(5, 4))):
-        params = _conv_params()
-        x = np.random.default_rng(7).normal(size=(2, len(verts), 4))
-        expected = _eq1_float64(params, faces, x)
-        assert_close(candidate(params, faces.copy(), x.copy()), expected,
-                     f"Eq. 1 on {label}, 2 shapes, 4 -> 3 channels, against the float64 formula", rtol=1e-5,
-                     atol=1e-5 * np.abs(expected).max())
+def _adjoint_channels(candidate):
+    verts, faces = _tube(6, 5)
+    params = _conv_params(d_in=5, d_out=2, seed=9)
+    y = np.random.default_rng(9).normal(size=(1, len(verts), 2))
+    expected = _adjoint_float64(params, faces, y)
+    assert_close(candidate(params, faces.copy(), y.copy()), expected, "L*(y) of a 5 -> 2 channel layer: 2 "
+                 "channels back to 5 (the weights transposed)", rtol=1e-10, atol=1e-12 * np.abs(expected).max())
 
 
-def _conv_reference(params, faces, x):
-    op = conv.neighbour_mean_operator(faces, np.shape(x)[1])
-    return np.asarray(conv.conv(params, op, x), np.float64)
+def _adjoint_reference(params, faces, y):
+    import jax  # jax is imported by meshae.model anyway
+
+    with jax.enable_x64():
+        op = conv.neighbour_mean_operator(faces, np.shape(y)[1])
+        p = {k: np.asarray(v, np.float64) for k, v in params.items()}
+        return np.asarray(conv.conv_transposed(p, op, np.asarray(y, np.float64),
+                                               np.zeros(p["w_point"].shape[1]), adjoint=True))
 
 
 # --- 05: Lambda and Omega -------------------------------------------------------------------------------------
@@ -655,40 +680,75 @@ def _omega_matches(candidate):
                  "float64", rtol=1e-5, atol=0)
 
 
-# --- 06: the loss of Eq. 8 --------------------------------------------------------------------------------------
+# --- 06: Adam's step ------------------------------------------------------------------------------------------
 
-def _loss_case(seed: int = 3, K: int = 4):
-    """A random one-layer network (std 0.3) on the 42-vertex icosphere, scaled features of 4 twisted frames."""
+def _adam_reference(params, grads, state, step, learning_rate=1e-3, b1=0.9, b2=0.999, eps=1e-8):
+    """optax.adam's update of ``params`` (a dict of arrays) from its moments ``state = (m, v)`` after ``step - 1``
+    steps, in float64 (JAX's x64 mode): (new params, (new m, new v))."""
     import jax  # jax is imported by meshae.model anyway
+    import optax
 
-    verts, faces = _icosphere(1)
-    feats = acap.features(verts, _twist(verts, [0, 60, 120, 200], bend=0.2), faces)
-    X = np.asarray(acap.FeatureScaler().fit(feats).transform(feats), np.float32)
-    chord = np.linalg.norm(verts[:, None] - verts[None], axis=-1) / 2
-    lam = np.asarray(sparsity.support_weights(chord), np.float32)
-    params = net.init_params(jax.random.PRNGKey(seed), len(verts), K, std=0.3)
-    return params, conv.neighbour_mean_operator(faces, len(verts)), lam, X
-
-
-def _loss_compare(candidate, what, **hyper):
-    params, op, lam, X = _loss_case()
-    expected = net.loss_terms(params, op, lam, X, **hyper)
-    obtained = candidate(params, op, lam, X, **hyper)
-    if not isinstance(obtained, dict) or not set(net.LOSS_TERMS) <= set(obtained):
-        raise CheckFailed(f"loss_terms must return a dict with the keys {list(net.LOSS_TERMS)}",
-                          expected=list(net.LOSS_TERMS), obtained=type(obtained).__name__ if not isinstance(
-                              obtained, dict) else sorted(obtained))
-    for key in sorted(net.LOSS_TERMS, key=lambda k: k == "total"):   # the parts first: they say which is wrong
-        assert_close(float(obtained[key]), float(expected[key]), f"{key} {what}", rtol=2e-5, atol=1e-6)
+    with jax.enable_x64():
+        as64 = {k: np.asarray(v, np.float64) for k, v in params.items()}
+        m, v = ({k: np.asarray(a, np.float64) for k, a in part.items()} for part in state)
+        opt = optax.adam(learning_rate, b1=b1, b2=b2, eps=eps)
+        inner = optax.ScaleByAdamState(count=np.asarray(step - 1, np.int32), mu=m, nu=v)
+        opt_state = (inner,) + tuple(opt.init(as64)[1:])
+        g = {k: np.asarray(a, np.float64) for k, a in grads.items()}
+        updates, new_state = opt.update(g, opt_state, as64)
+        new = optax.apply_updates(as64, updates)
+        return ({k: np.asarray(a) for k, a in new.items()},
+                tuple({k: np.asarray(a) for k, a in part.items()} for part in (new_state[0].mu, new_state[0].nu)))
 
 
-def _loss_defaults(candidate):
-    _loss_compare(candidate, "with the authors' settings (lambda1 = lambda2 = 0.5, theta = 5) in float32")
+def _adam_case(seed: int = 12):
+    rng = np.random.default_rng(seed)
+    params = {"w": rng.normal(size=(3, 4)), "b": rng.normal(size=4)}
+    grads = [{k: rng.normal(scale=10.0 ** (1 - k2), size=a.shape) for k, a in params.items()} for k2 in range(5)]
+    zeros = {k: np.zeros_like(a) for k, a in params.items()}
+    return params, grads, (zeros, dict(zeros))
 
 
-def _loss_hyper(candidate):
-    _loss_compare(candidate, "with lambda1 = 2, lambda2 = 0.25 and theta = 0.5 (the hinge active)", lambda1=2.0,
-                  lambda2=0.25, theta=0.5)
+def _adam_result(candidate, params, g, state, step, what, **hyper):
+    out = candidate({k: a.copy() for k, a in params.items()}, {k: a.copy() for k, a in g.items()},
+                    tuple({k: a.copy() for k, a in part.items()} for part in state), step, **hyper)
+    if not isinstance(out, (tuple, list)) or len(out) != 2 or not isinstance(out[1], (tuple, list)) \
+            or len(out[1]) != 2:
+        raise CheckFailed(f"{what}: adam_step must return (params, (m, v))", expected="(params, (m, v))",
+                          obtained=_fmt(out))
+    return out
+
+
+def _adam_compare(candidate, steps, what, **hyper):
+    params, grads, state = _adam_case()
+    ours, theirs = (params, state), (params, state)
+    for step, g in enumerate(grads[:steps], 1):
+        ours = _adam_result(candidate, ours[0], g, ours[1], step, what, **hyper)
+        theirs = _adam_reference(theirs[0], g, theirs[1], step, **hyper)
+        for key in params:
+            for label, a, b in (("m", ours[1][0], theirs[1][0]), ("v", ours[1][1], theirs[1][1]),
+                                ("the parameters", ours[0], theirs[0])):
+                if key not in a:
+                    raise CheckFailed(f"{what}: {label} has no entry {key!r}", expected=sorted(b), obtained=sorted(a))
+                assert_close(a[key], b[key], f"{label} [{key!r}] after step {step} {what}", rtol=1e-10, atol=1e-15)
+
+
+def _adam_first(candidate):
+    params, grads, state = _adam_case()
+    new, _ = _adam_result(candidate, params, grads[0], state, 1, "at step 1")
+    for key, g in grads[0].items():
+        # from zero moments, bias correction makes m_hat = g and v_hat = g^2: a step of lr g / (|g| + eps)
+        assert_close(new[key] - params[key], -1e-3 * g / (np.abs(g) + 1e-8), f"the first update of {key!r} "
+                     "(from zero moments the bias-corrected step is -lr g / (|g| + eps))", rtol=1e-10, atol=1e-15)
+
+
+def _adam_steps(candidate):
+    _adam_compare(candidate, 5, "against optax.adam (gradients from 10 to 1e-3)")
+
+
+def _adam_hyper(candidate):
+    _adam_compare(candidate, 3, "with learning_rate=0.1, b1=0.5, b2=0.9, eps=1e-3", learning_rate=0.1, b1=0.5,
+                  b2=0.9, eps=1e-3)
 
 
 # --- 07: the component procedure ------------------------------------------------------------------------------
@@ -757,36 +817,40 @@ def _components_values(candidate):
 
 # --- 08: Eq. 9 ------------------------------------------------------------------------------------------------
 
-def _fake_components(K: int = 5, seed: int = 9):
-    rng = np.random.default_rng(seed)
-    z_r = rng.normal(size=K)
-    order = rng.permutation(K)                                   # rank order, not index order
-    comps = []
-    for rank, i in enumerate(order):
-        latent = z_r.copy()
-        latent[i] = z_r[i] + rng.choice([-1, 1]) * rng.uniform(1, 3)
-        comps.append(analysis.Component(index=int(i), rank=rank, positions=np.zeros((4, 3)), strength=np.zeros(4),
-                                        center=0, latent=latent, reference_latent=z_r, distance=float(K - rank),
-                                        extreme="max"))
-    return comps
+_SYNTHESIS_CACHE: dict = {}
 
 
-def _eq9_endpoints(candidate):
-    comps = _fake_components()
+def _synthesis_case():
+    if not _SYNTHESIS_CACHE:
+        model, codes = _small_model()
+        _SYNTHESIS_CACHE["case"] = (model, analysis.components(model, 0, codes=codes))
+    return _SYNTHESIS_CACHE["case"]
+
+
+def _synthesis_compare(candidate, weights, what):
+    model, comps = _synthesis_case()
+    expected = synthesis.synthesize(model, weights, components=comps).positions
+    # the same float32 decoder (a few thousand roundings of numbers of size 1) and the float64 solve
+    assert_close(candidate(model, comps, dict(weights)), expected, what, rtol=0,
+                 atol=1e-5 * np.abs(expected).max())
+
+
+def _synthesis_reference_shape(candidate):
+    _synthesis_compare(candidate, {}, "the positions (V, 3) for no weights: the decode of the reference's code Z_r")
+
+
+def _synthesis_representative(candidate):
+    model, comps = _synthesis_case()
     c = comps[1]
-    assert_close(candidate(comps, {c.index: 0.0}), c.reference_latent, "z_s for w = 0 (the reference's code Z_r)",
-                 rtol=1e-12, atol=1e-12)
-    assert_close(candidate(comps, {c.index: 1.0}), c.latent, f"z_s for w = 1 on component {c.index} (its "
-                 "representative code Z_ih)", rtol=1e-12, atol=1e-12)
+    assert_close(candidate(model, comps, {c.index: 1.0}), c.positions, f"the positions for w = 1 on component "
+                 f"{c.index}: its representative shape (Sec. 5)", rtol=0, atol=1e-5 * np.abs(c.positions).max())
 
 
-def _eq9_combination(candidate):
-    comps = _fake_components()
-    a, b, d = comps[0].index, comps[2].index, comps[4].index
-    for weights in ({a: 0.5, b: -1.0}, {a: 1.0, b: 1.0, d: 2.5}, {}):
-        assert_close(candidate(comps, dict(weights)), synthesis.synthesis_code(comps, weights),
-                     f"z_s for weights {weights} against meshae.synthesis.synthesis_code (named entries moved, the "
-                     "others at Z_r; components given in rank order)", rtol=1e-12, atol=1e-12)
+def _synthesis_combination(candidate):
+    model, comps = _synthesis_case()
+    a, b = comps[0].index, comps[2].index
+    _synthesis_compare(candidate, {a: 0.5, b: -1.5}, f"the positions for weights {{{a}: 0.5, {b}: -1.5}} against "
+                       "meshae.synthesis.synthesize")
 
 
 # --- 09: STED's spatial part ----------------------------------------------------------------------------------
@@ -905,10 +969,11 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
               Check("deg_i and h_i from the mesh edges", _row_degree),
               Check("normal_weight is honoured", _row_normal_weight),
               Check("deformed_length=False: the rest length", _row_rest_length))),
-    Exercise("polar", "01", "polar", "polar(T)", "T = R S, R a proper rotation, S symmetric; batched",
+    Exercise("polar", "01", "polar_newton", "polar_newton(T)",
+             "T = R S by Newton's iteration X <- (X + X^-T) / 2 from X = T, for det T > 0; batched",
              acap.polar,
              (Check("R proper rotation, S symmetric, R S = T", _polar_properties),
-              Check("matches the library, reflections included", _polar_matches),
+              Check("matches the SVD, badly conditioned T included", _polar_matches),
               Check("any leading axes", _polar_batched))),
     Exercise("propagate", "02", "propagate", "propagate(w, theta, free, graph, root=0, sequence=True)",
              "breadth-first propagation of the 2 pi k representatives",
@@ -932,11 +997,12 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              (Check("b sums to zero", _rhs_sums_to_zero),
               Check("T = I gives L p", _rhs_identity),
               Check("matches the library on random T", _rhs_matches))),
-    Exercise("convolution", "04", "eq1_loop", "eq1_loop(params, faces, x)",
-             "Eq. 1, y_i = W_point x_i + W_neighbour (1/D_i) sum_j x_{n_ij} + b, (B, V, d_out)",
-             _conv_reference,
-             (Check("the neighbour term is a mean", _conv_mean),
-              Check("matches Eq. 1 on irregular meshes", _conv_matches))),
+    Exercise("adjoint", "04", "adjoint_layer", "adjoint_layer(params, faces, y)",
+             "the adjoint of Eq. 1's linear part, L*(y) = y W_point + (M^T y) W_neighbour, (B, V, d_in)",
+             _adjoint_reference,
+             (Check("the adjoint identity", _adjoint_identity),
+              Check("M^T, on a mesh with a boundary", _adjoint_transposed_mean),
+              Check("the weights transposed: d_out channels back to d_in", _adjoint_channels))),
     Exercise("support_weights", "05", "component_weights", "component_weights(C, d, d_min=0.2, d_max=0.4)",
              "Lambda_ik of Eq. 5 around each component's centre c_k of Eq. 6, (K, V)",
              _component_weights_reference,
@@ -947,22 +1013,24 @@ EXERCISES: dict[str, Exercise] = {e.name: e for e in [
              lambda C, lam: float(sparsity.omega(C, lam)),
              (Check("the hand examples", _omega_hand),
               Check("a random C", _omega_matches))),
-    Exercise("loss", "06", "loss_terms", "loss_terms(params, op, lam, X, *, lambda1=0.5, lambda2=0.5, theta=5.0)",
-             "Eq. 8: squared error summed over vertices and channels, mean over shapes, + lambda1 Omega + "
-             "lambda2 V(Z)",
-             net.loss_terms,
-             (Check("every term, the authors' settings", _loss_defaults),
-              Check("lambda1, lambda2 and theta are honoured", _loss_hyper))),
+    Exercise("adam", "06", "adam_step",
+             "adam_step(params, grads, state, step, learning_rate=1e-3, b1=0.9, b2=0.999, eps=1e-8)",
+             "one step of Adam (Kingma and Ba 2015), the authors' optimiser: moments, bias correction, update",
+             _adam_reference,
+             (Check("the first step from zero moments", _adam_first),
+              Check("five steps against optax.adam", _adam_steps),
+              Check("learning_rate, b1, b2 and eps are honoured", _adam_hyper))),
     Exercise("components", "07", "my_components", "my_components(model, codes, reference)",
              "Sec. 5: each latent dimension's representative code, strength, distance, centre, shape",
              _components_reference,
              (Check("representative codes and ranking", _components_codes),
               Check("strength, distance, centre, positions", _components_values))),
-    Exercise("synthesis_code", "08", "my_code", "my_code(comps, weights)",
-             "Eq. 9: z_s = Z_r + w (Z_ih - Z_r) on the named dimensions",
-             lambda comps, weights: synthesis.synthesis_code(comps, weights),
-             (Check("w = 0 and w = 1", _eq9_endpoints),
-              Check("several components and extrapolation", _eq9_combination))),
+    Exercise("synthesis", "08", "my_synthesis", "my_synthesis(model, comps, weights)",
+             "Eq. 9's code, decoded by the network, unscaled and solved for positions (V, 3)",
+             lambda model, comps, weights: synthesis.synthesize(model, weights, components=comps).positions,
+             (Check("no weights: the reference's decode", _synthesis_reference_shape),
+              Check("w = 1: the representative shape", _synthesis_representative),
+              Check("two components, one extrapolated", _synthesis_combination))),
     Exercise("sted_spatial", "09", "sted_spatial", "sted_spatial(truth, approx, faces, neighbourhood=2)",
              "STED_s: the mean over frames and vertices of the edge-length weighted deviation of l'/l - 1 over "
              "each vertex's neighbourhood",

@@ -11,6 +11,10 @@ this check, so the two cannot drift apart unnoticed.
 
 from __future__ import annotations
 
+import functools
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -43,6 +47,31 @@ def _compare(ours, theirs, rtol, atol, where):
         a, b = np.asarray(ours), np.asarray(theirs)
         assert a.shape == b.shape, f"{where}: shape {a.shape} differs from the library's {b.shape}"
         np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=f"{where} differs from the library")
+
+
+def float64(fn):
+    """``fn`` computed in float64: called with JAX's x64 mode on and its floating-point array arguments (also in
+    dicts, lists, tuples and NamedTuples) as float64; results come back as numpy arrays.
+
+    The library computes in float32 (JAX's default). Compared with a notebook's float64 numpy, a float32 result
+    differs by rounding that grows with the length of its sums, so a tolerance that covers it also covers a
+    dropped term or a forgotten factor. Run in float64, the two agree to float64's rounding and
+    :func:`assert_matches_library`'s default tolerances hold. A table built from the mesh (the 1-ring
+    operator) must be built under ``jax.enable_x64()`` too: an argument converted here keeps its float32
+    rounding.
+    """
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        with jax.enable_x64():
+            args, kwargs = jax.tree_util.tree_map(_as_float64, (args, kwargs))
+            return jax.tree_util.tree_map(np.asarray, fn(*args, **kwargs))
+
+    return run
+
+
+def _as_float64(leaf):
+    a = np.asarray(leaf)
+    return jnp.asarray(a, jnp.float64) if np.issubdtype(a.dtype, np.floating) else leaf
 
 
 #: float32's machine epsilon: the library computes in float32 (JAX's default), a notebook in float64.
