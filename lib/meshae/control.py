@@ -136,7 +136,8 @@ def code_fitter(features_of, n_code: int, solver: acap.ReconstructionSolver, *, 
     The unknown is u = (z - code_mean) / code_std. Each evaluation of the objective and its gradient: b(u) through
     the decoder (compiled), x = S b + c (scipy), the objective and dE/dx on the host in float64, S^T dE/dx
     (scipy), and the decoder's vector-Jacobian product (compiled). scipy's L-BFGS-B runs at most ``steps``
-    iterations, fewer when its line search finds no lower value (the float32 decoder's rounding is the floor).
+    iterations, fewer when an iteration lowers the objective by less than float32's resolution of its starting
+    value (the decoder's rounding is the floor) or its line search finds no lower value.
     """
     rhs = rhs_function(solver.geometry)
 
