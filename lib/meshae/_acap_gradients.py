@@ -343,9 +343,8 @@ def deformation_gradients(rest: np.ndarray, frames: np.ndarray, faces: np.ndarra
     in-plane u); its normal column there is the deformed normal row, which need not equal ``M n``. Where a
     1-ring spans 3D, ``normal_weight=0`` recovers M exactly, and the normal row biases T_i toward mapping g_i
     to g'_i: ``T_i = M + omega_i (g'_i - M g_i) g_i^T A_i^{-1}``, zero for similarities, growing with
-    ``normal_weight`` (about proportionally when small) and with M's departure from a similarity. For
-    M = [[1.3, .2, .1], [0, .8, .3], [.1, -.2, 1.1]] on icosphere(2) (162 vertices), measured:
-    max |T - M| = 0.14 max|M| (median 0.09) at ``normal_weight=1``, 0.024 at 0.1, 0.0026 at 0.01. On a smooth
+    ``normal_weight`` (about proportionally when small) and with M's departure from a similarity (notebook 01
+    prints it on the body for several weights). On a smooth
     surface the edges' components along n_i are only O(curvature h^2), so the normal row, not the edges,
     decides T_i n_i: the price of a T that is defined on flat 1-rings (the flag) and stable on nearly flat ones.
 

@@ -13,13 +13,11 @@ Pipeline, one public function per step so that a notebook can rebuild and compar
 7. :class:`FeatureScaler`: the paper's scaling of both feature blocks to [-0.95, 0.95].
 
 Weights (``weights=``, default ``"intrinsic_delaunay_capped"``, see :func:`edge_weights`) were chosen by
-measuring the feature roundtrip (features, then reconstruct; RMS over the bounding-box diagonal;
-``benchmarks/edge_weights.py``): median over five random-points Delaunay sheets with convex-hull slivers, bent,
-0.21% capped intrinsic Delaunay, 0.26% uncapped, 0.33% uniform, 0.83% |cot|, 4.0% raw cotangent (the worst
-sheet 0.50%, 0.60%, 0.52%, 1.1%, 24%); on clean meshes (a jittered grid sheet, a twisted tube, the data_gen
-datasets) every non-negative choice is within 0.003% of the best, uniform a little worse. Negative
-cotangent weights are never used raw by default: intrinsic Delaunay flips make interior weights non-negative,
-negative boundary weights are clamped to zero, and the cap bounds sliver weights.
+measuring the feature roundtrip (features, then reconstruct; RMS over the bounding-box diagonal) on sheets with
+convex-hull slivers and on clean meshes: ``benchmarks/edge_weights.py`` prints the table of every choice.
+Raw cotangents are the worst by far on slivers. Negative cotangent weights are never used raw by default:
+intrinsic Delaunay flips make interior weights non-negative, negative boundary weights are clamped to zero, and
+the cap bounds sliver weights.
 
 The normal row (:func:`rest_geometry`) keeps T defined on planar 1-rings; it is exact for every global similarity
 and biases general affine maps where the 1-ring spans 3D by ``omega_i (g'_i - M g_i) g_i^T A_i^{-1}``

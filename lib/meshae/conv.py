@@ -8,7 +8,7 @@ The neighbour term is the product ``M x`` with the row-normalised adjacency
 ``M = D^-1 A`` (the 1-ring mean). How that product is computed decides the
 training speed on a CPU (``docs/authors-code.md``, departures): a gather over a
 padded (V, max_degree) table, as the authors wrote it, differentiates into a
-scatter-add that costs ~10x the fully connected layer z = C f. Here M is
+scatter-add, slow on a CPU. Here M is
 stored as a padded row table ("ELL" format: for each row its column indices
 and weights) *and* M^T is stored the same way, and :func:`neighbour_mean` is a
 ``jax.custom_vjp`` whose backward pass is another forward product, with M^T.
@@ -17,11 +17,8 @@ vertex-major, (V, B d); neither direction ever scatters. Optimisation barriers
 around the product keep XLA from fusing (and so recomputing, once per slot)
 the producer of x into the gathers.
 
-Measured on this 2-core CPU (``benchmarks/conv.py``, V = 2562, 70 shapes,
-d = 9): forward + backward of the mean ~1-2x the fully connected layer, against
-~10x for the padded gather under autodiff; a whole training step of Eq. 8 (one
-conv layer and its tied decoder) ~1.4x faster than with the padded gather. The
-rest of the step is then dominated by the 9 x 9 channel products and C.
+``benchmarks/conv.py`` times both formulations, forward and backward, against the
+fully connected layer and in a whole training step.
 
 All functions are pure: parameters are dicts of arrays, the operator is a
 NamedTuple of arrays (a pytree, so it can be passed into ``jax.jit``).
@@ -187,7 +184,7 @@ def _channels(x, w):
     """x w^T over the last axis, for x (..., d_in) and w (d_out, d_in).
 
     As one 2-D product of (prod(...), d_in) by (d_in, d_out): on the CPU, XLA runs the
-    backward pass of the 3-D batched form about 2x slower (measured at 70 x 2562 x 9).
+    backward pass of the 3-D batched form slower than this one's.
     """
     return (x.reshape(-1, x.shape[-1]) @ w.T).reshape(x.shape[:-1] + (w.shape[0],))
 

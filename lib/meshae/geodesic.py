@@ -7,28 +7,23 @@ implements the heat method (``igl.heat_geodesics_precompute`` factors the two
 sparse systems once; ``igl.heat_geodesics_solve`` then costs two back-substitutions
 per source), so all pairs is one factorisation and V solves.
 
-Accuracy (measured, ``tests/test_geodesic.py``): the heat method with libigl's
-default time step t = h^2 (h the mean edge length) is within about 1% of the
-diameter of exact geodesics. From single sources on an icosphere: 1.6% (642
-vertices) and 0.93% (2562 vertices) against great circles; on a flat Delaunay
-sheet 2-3% against Euclidean distances (the boundary conditions blur distances
-near the border). On the sphere the error is a systematic underestimate of a few
-tenths of a percent, largest at the antipode; relative to the distance itself it
-is largest in the first ring around the source; it shrinks as the mesh is
-refined. All pairs, symmetrised ((D + D^T)/2 averages the two directions'
-errors) and normalised, the 642-vertex sphere is within 0.70% of the normalised
-great-circle distances (0.38% at 2562). For Lambda (Eq. 5), whose ramp spans 0.2
-of the normalised distance, a 1% error in d moves Lambda by at most 0.05.
+Accuracy: the heat method with libigl's default time step t = h^2 (h the mean
+edge length) approximates exact geodesics to a small fraction of the diameter,
+the error shrinking as the mesh is refined and largest, relative to the distance,
+in the first ring around a source. ``tests/test_geodesic.py`` compares it with
+great circles on icospheres and with Euclidean distances on a flat sheet;
+notebook 05 prints the sphere's error. All pairs are symmetrised ((D + D^T)/2
+averages the two directions' errors) and normalised. For Lambda (Eq. 5), whose
+ramp spans 0.2 of the normalised distance, an error e in d moves Lambda by at
+most 5 e.
 
-Memory: the result is a dense (V, V) float32 matrix (4 V^2 bytes: 19 MB at 2.2k
-vertices, 85 MB at 4.6k, 400 MB at 10k); computing it needs no second copy
+Memory: the result is a dense (V, V) float32 matrix (4 V^2 bytes); computing it needs no second copy
 (symmetrisation and normalisation run in place, block by block). Training then
 holds three arrays of that size at most (these distances, JAX's copy of them and
 the Lambda matrix made from them), so :data:`MAX_VERTS` = 40,000 keeps them within
 24 GB (3 x 6.4 GB); larger meshes are refused with a :class:`meshae.MeshError`
-up front rather than failing half-way. Time grows like V^2 (V solves of cost ~V):
-0.8 s at 2.2k, 3.7 s at 4.6k and 69 s at 20k vertices here (the 20k run peaked at 5.2 GB
-through training), so five minutes or more near the limit (extrapolated, not measured).
+up front rather than failing half-way. Time grows like V^2 (V solves of cost ~V);
+``benchmarks/geodesic.py`` prints it against libigl's bare calls.
 
 Taught in notebook 05 (``05_sparsity_weights.ipynb``).
 """
@@ -158,8 +153,7 @@ def distances(verts, faces, *, t: float | None = None) -> np.ndarray:
     components (including vertices used by no face) are ``inf`` apart; Eq. 5 maps that
     to Lambda = 1 (:func:`meshae.sparsity.support_weights`).
 
-    Cost: one sparse factorisation per component and V back-substitutions (about
-    0.6 ms each at 2.5k vertices on this 2-core machine). Raises :class:`meshae.MeshError`
+    Cost: one sparse factorisation per component and V back-substitutions. Raises :class:`meshae.MeshError`
     for V > :data:`MAX_VERTS`, bad arrays, zero-area triangles, or a mesh with no edge.
     """
     verts, faces = _check_mesh(verts, faces, "geodesic.distances")

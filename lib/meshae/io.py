@@ -19,9 +19,8 @@ two-vertex ``f`` lines) the file is either made plain first or a
 Long sequences: the first file is read by trimesh and checked as above; a later OBJ
 or OFF file whose face lines are the same text as the first file's has the same
 faces, so only its vertex lines are parsed, over the whole text at once (regular
-expressions and numpy, no Python loop per line), and checked. About 2 us per
-vertex and frame for OBJ and OFF, 0.2 us for binary PLY, on the 2-core machine
-(``benchmarks/io.py``).
+expressions and numpy, no Python loop per line), and checked (``benchmarks/io.py``
+prints the time per vertex and frame).
 
 Folder convention (written by :func:`save_sequence`, read by :func:`load_sequence`)::
 

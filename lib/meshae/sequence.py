@@ -174,8 +174,8 @@ def suspect_frames(rest: np.ndarray, frames: np.ndarray, faces: np.ndarray) -> d
     Suspect: a median edge :data:`SUSPECT_MEDIAN_STRETCH` times longer or shorter than at rest (the file's
     vertices in another order, or the frame in other units), or an edge :data:`SUSPECT_LARGEST_STRETCH` times
     its rest length (a vertex thrown off). Nothing is refused: such frames are finite and a deformation may be
-    meant; :func:`meshae.fit` and ``meshae fit`` warn. On data_gen's sequences the medians are 1.000 and the
-    largest stretch is 1.04 to 1.76 (6.2 on the flag with noise 0.6, its median 1.6).
+    meant; :func:`meshae.fit` and ``meshae fit`` warn. ``tests/test_core.py`` checks that none of data_gen's four
+    datasets has a suspect frame.
     """
     median, largest, vertex = edge_stretch(rest, frames, faces)
     why = {}
