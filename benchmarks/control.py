@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -58,12 +59,12 @@ def main() -> None:
     fit = control.fit_model(model, ctrl, targets, steps=args.iterations)
     first = time.perf_counter() - t
     fit_time = best(lambda: control.fit_model(model, ctrl, targets, steps=args.iterations), args.repeats)
-    iterations = len(fit.loss)          # fewer than --iterations when the fit stalls (control.STALL)
+    iterations = len(fit.loss)          # fewer than --iterations when the fit stalls
 
     solver = model.solver()
     rhs = np.random.default_rng(1).normal(size=(1, seq.n_verts, 3))
     solve_time = best(lambda: solver.solve(rhs), 20)
-    decode = jax.jit(control.model_features_function(model))
+    decode = jax.jit(partial(control.decoder_features, control.decoder_theta(model)))
     z = jnp.zeros(K, jnp.float32)
     decode(z).block_until_ready()
     decode_time = best(lambda: decode(z).block_until_ready(), 20)

@@ -27,35 +27,6 @@ Candidates:
   slots, autodiff the library's product (max_degree gathers of whole rows) differentiated by JAX
   meshae.conv     the same product with a custom_vjp whose backward is the same product with
                   the precomputed M^T (the library's choice)
-
-Measured on the 2-core CPU machine, 2026-12-12 ~08:07 UTC, medians in ms. Other jobs shared the
-machine (the matmul rate read 132 GFLOP/s in the first run, 269 in the second, ~280 when quiet), so
-single numbers move by up to 2x between runs; the ratios held across runs.
-
-  --mesh icosphere (V = 2562, degrees 5-6), 70 shapes, d = 9, K = 50; matmul 132 GFLOP/s
-  formulation                    fwd ms  fwd+bwd ms  ratio to FC
-  fully connected z = C f          4.22        6.75         1.00
-  padded gather (authors)         24.97       62.43         9.25
-  segment_sum                     33.74       72.90        10.81
-  BCOO matmul                     39.02       68.38        10.13
-  dense matmul                    40.25       91.38        13.54
-  slots, autodiff                  1.90       33.68         4.99
-  meshae.conv (custom_vjp)         1.83        8.97         1.33
-  training step (Eq. 8 + grad): padded gather 95.4 ms, meshae.conv 59.2 ms (1.6x)
-
-  --mesh articulated --n-verts 2200 (V = 2200, degrees 3-9); matmul 269 GFLOP/s
-  fully connected z = C f          2.76        5.33         1.00
-  padded gather (authors)         20.05       52.21         9.80
-  segment_sum                     18.64       39.09         7.33
-  BCOO matmul                     21.25       69.78        13.09
-  dense matmul                    52.57      108.36        20.33
-  slots, autodiff                  2.89       65.67        12.32
-  meshae.conv (custom_vjp)         2.88       10.18         1.91
-  training step (Eq. 8 + grad): padded gather 139.5 ms, meshae.conv 51.7 ms (2.7x)
-
-Every scatter-based formulation (the padded gather, segment_sum and BCOO under autodiff) spends most
-of its time in the backward scatter-add; the slot product alone is fast forward but its autodiff
-backward is a scatter too. The custom backward (M^T as another slot product) removes it.
 """
 
 from __future__ import annotations

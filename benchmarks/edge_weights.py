@@ -18,26 +18,6 @@ Meshes (built here, seeded; the first two are bad on purpose):
 - a Delaunay sheet of a 25 x 25 grid with jittered interior points (625 vertices, well shaped), bent;
 - a capped tube (24 x 40 + 2 = 962 vertices) twisted linearly along its axis from 0 to 300 degrees (6 frames);
 - data_gen's twisting bar and articulated body at full size, 10 of their frames.
-
-Measured 2026-12-18 (percent of the bounding-box diagonal, five seeds of each random sheet):
-
-  mesh                                              capped_ID   intr_Del    uniform  cot_clamp    cot_abs      cotan
-  random sheet 600, bent, median of 5                  0.208*     0.264      0.327      0.264      0.833      4.035
-  random sheet 600, bent, worst                        0.499*     0.595      0.515      0.595      1.071     24.067
-     best on (of 5 seeds)                                  3          2          0          0          0          0
-  random sheet 2000, bent+stretched, median of 5       0.228*     0.279      0.349      0.279      0.705     39.453
-  random sheet 2000, bent+stretched, worst             0.323*     0.542      0.453      0.542      2.119    181.698
-     best on (of 5 seeds)                                  5          0          0          0          0          0
-  jittered grid sheet 625, bent                        0.035      0.035      0.036      0.035*     0.035      0.035*
-  tube 962, twisted 0-300 deg                          0.004*     0.007      0.037      0.007      0.007      0.007
-  data_gen twisting_bar 2434                           0.010      0.010      0.031      0.010      0.012      0.008*
-  data_gen articulated 3000                            0.035      0.035      0.037      0.035      0.035      0.035*
-  (percent of the bounding-box diagonal; * the best of the row)
-
-Read: on clean meshes every non-negative choice is within a few thousandths of a percent of the best (uniform a
-little worse); on the random sheets the raw signed cotangents are 20 to 560 times worse (and unbounded: one
-stretched sheet gave 182 %), |cot| 3-4 times, and the capped intrinsic Delaunay weights have the lowest median
-and the lowest worst case, though not the lowest error on every seed (the uncapped ones won 2 of 5 small sheets).
 """
 
 from __future__ import annotations

@@ -1,16 +1,17 @@
-"""What brings the encoder's error on unseen shapes toward the fitted codes', under the paper's SCAPE protocol.
+"""The paper's SCAPE protocol on the course's pose set: every method by its own map and with fitted codes.
 
-Run: ``.venv/bin/python benchmarks/encoder.py [--verts 1500 --frames 71 --test 35 --components 50]``.
+Run: ``.venv/bin/python benchmarks/encoder.py [--verts 2000 --frames 71 --test 35 --components 50]``.
 
-Not a speed benchmark. ``data_gen.articulated`` stands in for SCAPE: ``--frames`` independent poses, ``--test`` of
+Not a speed benchmark. ``data_gen.posed_body`` stands in for SCAPE: ``--frames`` independent poses, ``--test`` of
 them held out by ``meshae.split_random`` (seed 0, the reference in training), K = ``--components`` for the
 autoencoder and SPLOCS (PCA has at most N_train - 1 directions). Every autoencoder row is ``meshae.fit`` with the
 authors' settings except what the row names. Each unseen pose is reconstructed
 
-- *encoded*: by the encoder (a basis's projection for PCA and SPLOCS);
+- *encoded*: by the method's own map (the autoencoder's encoder, a basis's projection);
 - *refined n*: by ``Model.fit_codes(start="encoder", steps=n)``: n L-BFGS steps on the code, from the encoder's;
 - *fitted*: by ``fit_codes`` with its default steps (for the linear methods their exact or ACAP fit).
 
+E_rms and STED as ``meshae.metrics.held_out`` measures them (STED of the unseen poses taken as one sequence).
 "in support" is :func:`meshae.sparsity.support_share` averaged over the components (1: every component inside
 the support its centre allows), so a row that generalises by giving up locality shows it.
 """
@@ -30,7 +31,6 @@ REFINE_STEPS = (5, 20)
 VARIANTS = {                       # row label: meshae.fit options
     "autoencoder, the authors' settings": {},
     "autoencoder, init='pca'": {"init": "pca"},
-    "autoencoder, init='pca', lambda1 = lambda2 = 2": {"init": "pca", "lambda1": 2.0, "lambda2": 2.0},
 }
 
 
@@ -38,30 +38,30 @@ def autoencoder_row(seq, train, test, K, feats, distances, steps, options) -> li
     model = meshae.fit(seq.subset(train), n_components=K, steps=steps, features=feats[train], distances=distances,
                        progress=False, **options)
     truth = seq.frames[test]
-    row = [metrics.e_rms(truth, model.reconstruct(truth))]
-    row += [metrics.e_rms(truth, model.decode(model.fit_codes(truth, steps=n))) for n in REFINE_STEPS]
-    row.append(metrics.e_rms(truth, model.decode(model.fit_codes(truth))))
-    row.append(metrics.e_rms(seq.frames[train], model.reconstruct(seq.frames[train])))
+    scores = metrics.held_out(model, truth, seq.faces)
+    refined = [metrics.e_rms(truth, model.decode(model.fit_codes(truth, steps=n))) for n in REFINE_STEPS]
     share = sparsity.support_share(model.params["C"], sparsity.support_weights(distances))
-    return row + [float(np.mean(share))]
+    return [*_cells(scores), *refined, metrics.e_rms(seq.frames[train], model.reconstruct(seq.frames[train])),
+            float(np.mean(share))]
 
 
 def baseline_row(method, seq, test) -> list:
-    truth = seq.frames[test]
-    encoded = metrics.e_rms(truth, method.reconstruct(truth))
-    fitted = metrics.e_rms(truth, method.decode(method.fit_codes(truth)))
-    return [encoded, None, None, fitted, None, None]
+    return [*_cells(metrics.held_out(method, seq.frames[test], seq.faces)), None, None, None, None]
+
+
+def _cells(scores) -> list:
+    return [scores[p][m] for p in ("encoded", "fitted") for m in ("e_rms", "sted")]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--verts", type=int, default=1500)
+    parser.add_argument("--verts", type=int, default=2000)
     parser.add_argument("--frames", type=int, default=71)
     parser.add_argument("--test", type=int, default=35)
     parser.add_argument("--components", type=int, default=50)
     parser.add_argument("--steps", type=int, default=2000)
     args = parser.parse_args()
-    seq = data_gen.articulated(n_verts=args.verts, n_frames=args.frames, seed=0)
+    seq = data_gen.posed_body(n_verts=args.verts, n_frames=args.frames, seed=0)
     train, test = meshae.split_random(seq.n_frames, n_test=args.test, seed=0, reference=None)
     feats = acap.features(seq.rest, seq.frames, seq.faces)
     distances = geodesic.distances(seq.rest, seq.faces)
@@ -69,18 +69,20 @@ def main() -> None:
     rows = {label: autoencoder_row(seq, train, test, K, feats, distances, args.steps, options)
             for label, options in VARIANTS.items()}
     seen = seq.subset(train)
-    for label, method, k in [("PCA on positions", baselines.PCA(), k_pca),
+    for label, method, k in [("SPLOCS on ACAP features", baselines.SPLOCS(space="acap"), K),
                              ("PCA on ACAP features", baselines.PCA(space="acap"), k_pca),
                              ("SPLOCS on positions", baselines.SPLOCS(), K),
-                             ("SPLOCS on ACAP features", baselines.SPLOCS(space="acap"), K)]:
+                             ("PCA on positions", baselines.PCA(), k_pca)]:
         rows[f"{label} ({k})"] = baseline_row(method.fit(seen, k), seq, test)
-    print(f"articulated, V = {seq.n_verts}, {len(train)} training / {len(test)} unseen poses, K = {K}, "
+    print(f"{seq.name}, V = {seq.n_verts}, {len(train)} training / {len(test)} unseen poses, K = {K}, "
           f"{args.steps} steps, {os.cpu_count()} cores")
-    heads = ["encoded"] + [f"refined {n}" for n in REFINE_STEPS] + ["fitted", "training", "in support"]
+    heads = (["encoded E_rms", "encoded STED", "fitted E_rms", "fitted STED"]
+             + [f"refined {n}" for n in REFINE_STEPS] + ["training", "in support"])
     print("| method | " + " | ".join(heads) + " |")
     print("| --- |" + " --- |" * len(heads))
+    digits = {1: 4, 3: 4, len(heads) - 1: 3}
     for label, row in rows.items():
-        cells = ["" if v is None else (f"{v:.3f}" if i == len(heads) - 1 else f"{v:.2f}") for i, v in enumerate(row)]
+        cells = ["" if v is None else f"{v:.{digits.get(i, 2)}f}" for i, v in enumerate(row)]
         print(f"| {label} | " + " | ".join(cells) + " |")
 
 

@@ -8,16 +8,6 @@ against the floor measured in the same run: libigl alone, ``heat_geodesics_preco
 ``heat_geodesics_solve`` from every vertex into a preallocated (V, V) array. The ratio is what meshae adds.
 Time grows like V^2 (V solves of cost ~V each); the tests check the structure (one factorisation, one solve
 per source, no other Python work per vertex), this script the speed.
-
-Measured on the 2-core machine, 2026-12-18:
-
-       V  distances s  libigl floor s  ratio  ms / source     MB
-    2200        0.824           0.726   1.13        0.375     19
-    4600        3.642           3.440   1.06        0.792     85
-
-So meshae adds 6-13 % to libigl's own calls (the checks, symmetrising and normalising in place); the (V, V)
-float32 result is the MB column. Earlier figures (benchmarks/conv.py --geodesic until 2026-12-18): 0.76 s at
-2200 and 3.65 s at 4600.
 """
 
 from __future__ import annotations

@@ -17,22 +17,6 @@ measured in the same run:
 The loader parses each OBJ's text with regular expressions and numpy over the whole file (no Python loop per
 line) and reuses the first frame's faces when a later frame's face lines are the same text; the tests check
 the structure (no Python lines per vertex), this script the speed.
-
-Measured on the 2-core machine, 2026-12-18 (seconds; ratio = meshae / floor):
-
-       V    N  fmt   load s  floor s  ratio  trimesh s   save s  floor s  ratio  us/vertex-frame
-    3000  100  obj    0.601    0.176   3.42      0.870    0.366    0.321   1.14            2.002
-    3000  100  ply    0.073    0.002  36.37      0.039    0.022    0.005   4.40            0.243
-    3000  100  off    0.522    0.177   2.95      1.654    0.385    0.350   1.10            1.741
-   10000   30  obj    0.737    0.178   4.14      0.894    0.409    0.344   1.19            2.457
-   10000   30  ply    0.057    0.001  41.12      0.018    0.025    0.004   6.11            0.188
-   10000   30  off    0.612    0.175   3.50      1.728    0.372    0.342   1.09            2.042
-
-Before the whole-text parse (the same day, 3000 x 100): OBJ 1.28 s, OFF 1.80 s, PLY 0.20 s. The OBJ reader
-then split each line in Python; OFF frames all went through trimesh's reader; every file went through
-trimesh's ``force="mesh"`` path, which costs about 1 ms a file. A binary PLY's floor is a bare
-``np.frombuffer``, so its ratio is large; per vertex-frame it is the fastest format (trimesh reads it, and
-the checks of each frame cost about as much again).
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Time SPLOCS (Neumann et al. 2013) at the reference code's defaults on a 2.2k-vertex, 70-shape sequence.
 
-The reference implementation takes about 4 s on a 2161-vertex, 71-shape set on this kind of machine
-(docs/authors-code.md, "SPLOCS baseline"). Run: ``.venv/bin/python benchmarks/splocs.py [--verts 2200 --frames 70]``.
+``docs/authors-code.md`` ("SPLOCS baseline") gives the reference implementation's time at that size.
+Run: ``.venv/bin/python benchmarks/splocs.py [--verts 2200 --frames 70]``.
 Prints the time split into geodesics, initialisation, weight steps and ADMM steps, and the objective history.
-On a shared machine, multithreaded OpenBLAS contends with other processes (measured here under a load of 2 on
-2 cores: 2.3 to 5.0 s with the default threads, 1.5 s with ``OPENBLAS_NUM_THREADS=1``); the setting is printed.
+On a shared machine, multithreaded OpenBLAS contends with other processes (``OPENBLAS_NUM_THREADS=1`` can be
+faster there); the setting is printed.
 """
 
 from __future__ import annotations

@@ -25,6 +25,10 @@ Datasets (and what the notebooks test with them)
     A sphere with localized bumps and dents of independent amplitude; small
     deformations where linear methods (SPLOCS) already do well: a sanity baseline
     whose ``parts`` are known exactly.
+``posed_body``
+    One body in 71 independent poses (not a sequence), like a captured pose set: fifteen joints with up to
+    three angles each, composed along chains, and soft tissue that bulges and slides with the angles. The
+    paper's SCAPE protocol (36 poses train, 35 unseen) is run on it (notebook 09).
 """
 
 from __future__ import annotations
@@ -34,10 +38,12 @@ from meshae import MeshSequence, config
 from .bar import twisting_bar
 from .bumpy_sphere import bumps
 from .cloth import flag
+from .pose_set import posed_body
 from .skinned_body import articulated
 
-DATASETS = ("twisting_bar", "articulated", "flag", "bumps")
-_GENERATORS = {"twisting_bar": twisting_bar, "articulated": articulated, "flag": flag, "bumps": bumps}
+DATASETS = ("twisting_bar", "articulated", "flag", "bumps", "posed_body")
+_GENERATORS = {"twisting_bar": twisting_bar, "articulated": articulated, "flag": flag, "bumps": bumps,
+               "posed_body": posed_body}
 
 
 def dataset(name: str, seed: int = 0, **overrides) -> MeshSequence:
@@ -51,4 +57,4 @@ def dataset(name: str, seed: int = 0, **overrides) -> MeshSequence:
     return _GENERATORS[name](seed=seed, **{**config.dataset_size(name), **overrides})
 
 
-__all__ = ["DATASETS", "MeshSequence", "articulated", "bumps", "dataset", "flag", "twisting_bar"]
+__all__ = ["DATASETS", "MeshSequence", "articulated", "bumps", "dataset", "flag", "posed_body", "twisting_bar"]

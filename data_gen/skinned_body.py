@@ -81,13 +81,13 @@ def joint_names(limbs: list[dict]) -> list[str]:
     return [f"{limb['name']}_{joint['name']}" for limb in limbs for joint in limb["joints"]]
 
 
-def _capsule_distance(points, a, b, radius):
+def capsule_distance(points, a, b, radius):
     ab = b - a
     t = np.clip((points - a) @ ab / (ab @ ab), 0.0, 1.0)
     return np.linalg.norm(points - (a + t[:, None] * ab), axis=1) - radius
 
 
-def _ellipsoid_distance(points, centre, radii):
+def ellipsoid_distance(points, centre, radii):
     # Inigo Quilez's bound: exact on the surface, a good approximation near it.
     q = (points - centre) / radii
     k0 = np.linalg.norm(q, axis=1)
@@ -106,12 +106,12 @@ def body_distance(points: np.ndarray, limbs: list[dict]) -> np.ndarray:
     Capsules are evaluated only near their bounding boxes: farther away (by 2k) the
     smooth union equals the minimum or stays positive, so the zero set is unchanged.
     """
-    d = _ellipsoid_distance(points, TORSO_CENTRE, TORSO_RADII)
+    d = ellipsoid_distance(points, TORSO_CENTRE, TORSO_RADII)
     for limb in limbs:
         for a, b, r in limb["capsules"]:
             pad = r + 2 * SMOOTHING
             near = np.all((points > np.minimum(a, b) - pad) & (points < np.maximum(a, b) + pad), axis=1)
-            d[near] = _smooth_min(d[near], _capsule_distance(points[near], a, b, r), SMOOTHING)
+            d[near] = _smooth_min(d[near], capsule_distance(points[near], a, b, r), SMOOTHING)
     return d
 
 
@@ -124,16 +124,17 @@ def _project_to_surface(verts, limbs, steps=3, eps=1e-4):
     return verts
 
 
-def body_mesh(n_verts: int, limbs: list[dict], relax: int = 6):
+def body_mesh(n_verts: int, limbs: list[dict], relax: int = 6, box: tuple | None = None, area: float = 7.0):
     """Rest surface with about ``n_verts`` vertices: marching cubes, decimation, tangential relaxation.
 
-    Returns ``verts`` (V, 3) and outward ``faces`` (F, 3) int64; raises MeshError if the
+    ``box`` is the (lo, hi) corners of the sampled grid (default: this body's), ``area`` the surface's
+    approximate area (m^2), which sizes the grid. Returns ``verts`` (V, 3) and outward ``faces`` (F, 3) int64;
+    raises MeshError if the
     result is not one closed manifold.
     """
-    area = 7.0  # approximate surface area of the body (m^2), to size the grid
     edge = np.sqrt(4.0 * area / (2 * n_verts) / np.sqrt(3.0))
     cell = float(np.clip(edge / 2.0, 0.018, 0.035))
-    lo, hi = _p(-1.9, -0.4, -2.15), _p(1.9, 0.4, 1.45)
+    lo, hi = (_p(-1.9, -0.4, -2.15), _p(1.9, 0.4, 1.45)) if box is None else box
     counts = np.ceil((hi - lo) / cell).astype(int) + 1
     axes = [np.linspace(lo[i], hi[i], counts[i]) for i in range(3)]
     z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")  # x fastest, as igl expects
@@ -147,7 +148,7 @@ def body_mesh(n_verts: int, limbs: list[dict], relax: int = 6):
         verts = _project_to_surface(verts, limbs)
     problems = manifold_problems(faces, len(verts))
     if problems or n_components(faces, len(verts)) != 1:
-        raise MeshError(f"data_gen.articulated: body mesh at n_verts={n_verts} is not one closed manifold: {problems}")
+        raise MeshError(f"data_gen: body mesh at n_verts={n_verts} is not one closed manifold: {problems}")
     # marching cubes with a negative-inside field gives inward normals in libigl's convention: check and fix.
     volume = np.einsum("fi,fi->f", verts[faces[:, 0]], np.cross(verts[faces[:, 1]], verts[faces[:, 2]])).sum() / 6
     if volume < 0:
@@ -183,9 +184,9 @@ def skinning_weights(points: np.ndarray, limbs: list[dict]):
     Returns a list, per limb, of (indices (n,) of the points it moves, bend weights (n, 2),
     twist weights (n, 2)).
     """
-    per_limb = [np.min([_capsule_distance(points, a, b, r) for a, b, r in limb["capsules"]], axis=0)
+    per_limb = [np.min([capsule_distance(points, a, b, r) for a, b, r in limb["capsules"]], axis=0)
                 for limb in limbs]
-    distance = np.stack([_ellipsoid_distance(points, TORSO_CENTRE, TORSO_RADII)] + per_limb)  # (1 + L, P)
+    distance = np.stack([ellipsoid_distance(points, TORSO_CENTRE, TORSO_RADII)] + per_limb)  # (1 + L, P)
     out = []
     for k, limb in enumerate(limbs):
         others = np.delete(distance, k + 1, axis=0).min(axis=0)
@@ -246,7 +247,7 @@ def _collisions(limbs, samples, sample_weights, bend, twist, margin=0.03):
     gap = np.linalg.norm(posed[:, :, None] - posed[:, None], axis=-1) - radius[:, None] - radius[None]
     other = owner[:, None] != owner[None]
     hit_limb = ((gap < margin) & other).any(axis=(1, 2))
-    torso = _ellipsoid_distance(posed.reshape(-1, 3), TORSO_CENTRE, TORSO_RADII).reshape(posed.shape[:2])
+    torso = ellipsoid_distance(posed.reshape(-1, 3), TORSO_CENTRE, TORSO_RADII).reshape(posed.shape[:2])
     hit_torso = (torso < radius + margin).any(axis=1)
     return hit_limb | hit_torso
 

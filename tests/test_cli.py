@@ -360,10 +360,8 @@ def test_fit_force_replaces_and_cleans_stale_components(tmp_path, data_dir):
     assert json.loads((out / "report.json").read_text())["train"] == [0, 2, 4, 6, 8]
 
 
-@pytest.mark.parametrize("option, value, names", [("optimizer", "lbfgs", (cli.OPTIMIZERS, tr.OPTIMIZERS)),
-                                                   ("init", "pca", (cli.INITS, tr.INITS))])
-def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option, value, names):
-    assert names[0] == names[1]          # the CLI spells the library's choices out (no JAX import for --help)
+@pytest.mark.parametrize("option, value", [("optimizer", "lbfgs"), ("init", "pca")])
+def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option, value):
     out = tmp_path / "run"
     assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
                      f"--{option}", value]) == 0

@@ -88,7 +88,8 @@ def test_fast_mode_is_read_at_call_time(monkeypatch):
 
 
 def test_sizes_match_the_paper_by_default_and_stay_small_in_fast_mode():
-    assert config.FULL_SIZES.keys() == config.FAST_SIZES.keys() == {"twisting_bar", "articulated", "flag", "bumps"}
+    names = {"twisting_bar", "articulated", "flag", "bumps", "posed_body"}
+    assert config.FULL_SIZES.keys() == config.FAST_SIZES.keys() == config.EVALUATION_SIZES.keys() == names
     for name, size in config.FULL_SIZES.items():
         assert 2000 <= size["n_verts"] <= 5000 and 50 <= size["n_frames"] <= 150, name
         assert config.FAST_SIZES[name]["n_verts"] <= 1000, name
@@ -101,6 +102,17 @@ def test_fast_mode_trains_fewer_steps_and_says_how_many(monkeypatch):
     monkeypatch.setenv("MESHAE_FAST", "1")
     assert config.train_steps() == config.FAST_TRAIN_STEPS < config.TRAIN_STEPS
     assert f"steps {config.FAST_TRAIN_STEPS}" in config.describe()
+
+
+def test_describe_names_the_sizes_of_the_table_in_use(monkeypatch):
+    monkeypatch.setenv("MESHAE_FAST", "0")
+    line = config.describe("posed_body", evaluation=True)
+    size = config.EVALUATION_SIZES["posed_body"]
+    assert "EVALUATION_SIZES" in line and f"~{size['n_verts']} vertices x {size['n_frames']} frames" in line
+    assert f"~{config.FULL_SIZES['bumps']['n_verts']} vertices" in config.describe("bumps")
+    monkeypatch.setenv("MESHAE_FAST", "1")
+    assert f"~{config.FAST_SIZES['bumps']['n_verts']} vertices" in config.describe("bumps", evaluation=True)
+    assert f"components {config.FAST_EVALUATION_COMPONENTS}" in config.describe(evaluation=True)
 
 
 def test_dataset_size_returns_a_copy_and_names_unknown_datasets():
@@ -244,7 +256,7 @@ def test_suspect_frames_are_scrambled_rescaled_or_glitched_ones_only():
     assert sorted(verdict) == [1, 3], verdict
     assert "an edge at vertex 7" in why[5] and "thrown off" in why[5]
     import data_gen
-    for name in ("twisting_bar", "articulated", "flag", "bumps"):                  # the course's data: none
+    for name in data_gen.DATASETS:                                                   # the course's data: none
         seq = data_gen.dataset(name, n_verts=400, n_frames=20)
         assert sequence.suspect_frames(seq.rest, seq.frames, seq.faces) == {}, name
 

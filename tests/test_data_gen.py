@@ -11,8 +11,10 @@ from __future__ import annotations
 import igl
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 import data_gen
+from data_gen import pose_set as pb
 from data_gen.bar import CLAMP, LENGTH
 from data_gen.skinned_body import pose, skeleton, skinning_weights
 from meshae import MeshError, MeshSequence, config
@@ -151,6 +153,7 @@ def test_same_seed_same_data_other_seed_other_data(fast, name):
     ("twisting_bar", {"bend_deg": np.inf}), ("articulated", {"n_verts": "many"}), ("articulated", {"n_frames": 0}),
     ("flag", {"noise": -0.1}), ("flag", {"n_verts": 2.5}), ("flag", {"frame_dt": 0.0}),
     ("bumps", {"support_radius": 0.0}), ("bumps", {"n_bumps": 0}), ("bumps", {"max_amplitude": np.nan}),
+    ("posed_body", {"n_frames": 0}), ("posed_body", {"n_verts": 1.5}),
 ])
 def test_bad_arguments_raise_a_clear_error(name, kwargs):
     with pytest.raises(MeshError, match=name):
@@ -158,7 +161,7 @@ def test_bad_arguments_raise_a_clear_error(name, kwargs):
 
 
 def test_dataset_uses_the_configured_sizes_and_overrides(monkeypatch):
-    assert data_gen.DATASETS == ("twisting_bar", "articulated", "flag", "bumps")
+    assert data_gen.DATASETS == ("twisting_bar", "articulated", "flag", "bumps", "posed_body")
     monkeypatch.setenv("MESHAE_FAST", "1")
     seq = data_gen.dataset("bumps", seed=3)
     direct = data_gen.bumps(seed=3, **FAST["bumps"])
@@ -169,7 +172,7 @@ def test_dataset_uses_the_configured_sizes_and_overrides(monkeypatch):
         data_gen.dataset("horse")
 
 
-@pytest.mark.parametrize("name", ["articulated", "flag", "bumps"])
+@pytest.mark.parametrize("name", ["articulated", "flag", "bumps", "posed_body"])
 def test_triangulation_is_irregular(fast, name):
     d = degrees(fast[name].faces, fast[name].n_verts)
     assert len(np.unique(d)) >= 3 and d.std() > 0.3
@@ -177,7 +180,7 @@ def test_triangulation_is_irregular(fast, name):
 
 # --- parts ------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["articulated", "bumps"])
+@pytest.mark.parametrize("name", ["articulated", "bumps", "posed_body"])
 def test_parts_cover_exactly_the_moving_region(fast, name):
     seq = fast[name]
     assert seq.parts and all(m.any() for m in seq.parts.values())
@@ -290,6 +293,64 @@ def test_articulated_parts_nest_along_each_limb(fast):
                         ("neck_base", "neck_head")]:
         assert not (parts[child] & ~parts[root]).any() and (parts[root] & ~parts[child]).any()
     assert not (parts["left_arm_shoulder"] & parts["right_arm_shoulder"]).any()
+
+
+# --- posed body ---------------------------------------------------------------------------------
+
+def test_posed_body_triangles_never_collapse_and_limbs_never_interpenetrate(fast):
+    seq = fast["posed_body"]
+    ratio = areas(seq.frames, seq.faces) / areas(seq.rest, seq.faces)
+    assert ratio.min() > 0.1 and ratio.max() < 10
+    assert min(min_angle_deg(f, seq.faces).min() for f in seq.frames) > 3.0
+    assert max(penetration(f, seq.faces) for f in seq.frames) < 0.5
+
+
+def rotvec(axis, angle):
+    """Rotation by ``angle`` about unit ``axis``: the matrix exponential of its cross-product matrix."""
+    return expm(np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]) * angle)
+
+
+def test_posed_body_hand_turns_by_the_chain_composed_outwards_in():
+    """Where every weight of an arm's joints is 1 (the hand), a pose is the rigid motion
+    x -> c_s + R_s (c_e + R_e (c_w + R_w (x - c_w) - c_e) - c_s) with R = R_0 R_1 R_2 per joint: composing the
+    other way round, or adding the rotations, moves it elsewhere."""
+    groups, chain = pb.limbs(), pb.joints()
+    names = [j["name"] for j in chain]
+    hand = np.array([[1.8, 0.0, 0.38], [1.75, 0.05, 0.4]])
+    bend, twist = pb.skinning_weights(hand, groups, chain)
+    arm = [names.index(n) for n in ("left_wrist", "left_elbow", "left_shoulder")]
+    assert np.allclose(bend[:, arm], 1) and np.allclose(twist[:, arm], 1)
+    angles = np.zeros((1, len(chain), 3))
+    angles[0, arm] = np.radians([[30, -20, 0], [70, 0, 50], [40, 30, -45]])
+    posed = pb.pose(hand, chain, (bend, twist), angles)[0]
+    x = hand.copy()
+    for j in arm:   # wrist, elbow, shoulder: the child first
+        joint, a = chain[j], angles[0, j]
+        r = rotvec(joint["axes"][0], a[0]) @ rotvec(joint["axes"][1], a[1]) @ rotvec(joint["axes"][2], a[2])
+        x = joint["pivot"] + (x - joint["pivot"]) @ r.T
+    assert np.allclose(posed, x, atol=1e-12)
+
+
+def test_posed_body_rest_angles_give_the_rest_and_one_joint_moves_only_its_part(fast):
+    seq = fast["posed_body"]
+    groups, chain = pb.limbs(), pb.joints()
+    weights = pb.skinning_weights(seq.rest, groups, chain)
+    assert np.array_equal(pb.pose(seq.rest, chain, weights, np.zeros((1, len(chain), 3)))[0], seq.rest)
+    k = [j["name"] for j in chain].index("right_knee")
+    angles = np.zeros((1, len(chain), 3))
+    angles[0, k, 0] = np.radians(-80)
+    shaped = pb.soft_tissue(seq.rest, igl.per_vertex_normals(seq.rest, seq.faces), chain, angles)
+    moved = np.linalg.norm(pb.pose(shaped, chain, weights, angles)[0] - seq.rest, axis=1) > 0
+    assert moved.any() and not (moved & ~seq.parts["right_knee"]).any()
+
+
+def test_posed_body_parts_nest_along_each_chain(fast):
+    parts = fast["posed_body"].parts
+    for chain in (["left_wrist", "left_elbow", "left_shoulder", "spine"], ["right_ankle", "right_knee", "right_hip"],
+                  ["head", "neck", "spine"]):
+        for child, parent in zip(chain, chain[1:]):
+            assert not (parts[child] & ~parts[parent]).any() and (parts[parent] & ~parts[child]).any()
+    assert not (parts["left_shoulder"] & parts["right_shoulder"]).any()
 
 
 # --- flag -------------------------------------------------------------------------------------------

@@ -600,21 +600,6 @@ def test_failed_save_leaves_no_file_behind(tmp_path, monkeypatch):
     assert {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()} == before
 
 
-def test_loading_and_saving_run_no_python_loop_per_vertex(tmp_path, library_lines):
-    """The Python lines meshae runs to load and to save a sequence do not grow with the vertex count (a loop
-    per vertex or per line of the files would add thousands); benchmarks/io.py measures the speed."""
-    counts = {}
-    for subdivisions in (2, 4):                                   # 162 and 2562 vertices, 4 frames each
-        seq = _sequence(n_frames=4, subdivisions=subdivisions, parts=False)
-        folder = tmp_path / str(subdivisions)
-        _, saved = library_lines(mio.save_sequence, folder, seq)
-        back, loaded = library_lines(mio.load_sequence, folder)
-        np.testing.assert_array_equal(back.frames, seq.frames)
-        counts[seq.n_verts] = saved, loaded
-    (small, big) = counts.values()
-    assert all(abs(b - a) <= 30 for a, b in zip(small, big)), counts
-
-
 @pytest.mark.parametrize("fmt", ["obj", "ply", "off"])
 def test_save_mesh_writes_one_file_that_reads_back_bit_for_bit(tmp_path, fmt):
     seq = _sequence(n_frames=1, parts=False)

@@ -180,3 +180,38 @@ def test_metrics_exports_sted():
     from meshae import metrics
 
     assert metrics.sted is T.sted
+
+
+class _Shift:
+    """A method whose own map adds ``own`` to a shape and whose fitted codes give it back with ``fit`` added (a
+    code is the shape itself): what metrics.held_out must score under each protocol."""
+
+    def __init__(self, own, fit):
+        self.own, self.fit = own, fit
+
+    def reconstruct(self, frames):
+        return frames + self.own
+
+    def fit_codes(self, frames):
+        return frames + self.fit
+
+    def decode(self, codes):
+        return codes
+
+
+def test_held_out_scores_each_protocol_by_its_own_reconstruction(sphere):
+    from meshae import metrics
+
+    frames, faces = sphere
+    rng = np.random.default_rng(0)
+    own, fit = rng.normal(scale=0.01, size=frames.shape), rng.normal(scale=0.002, size=frames.shape)
+    moved = fit + np.array([5.0, 0.0, 0.0])          # a translation: free in both measures
+    scores = metrics.held_out(_Shift(own, moved), frames, faces)
+    assert scores["encoded"]["e_rms"] == pytest.approx(e_rms(frames, frames + own), rel=1e-12)
+    assert scores["fitted"]["e_rms"] == pytest.approx(e_rms(frames, frames + fit), rel=1e-12)
+    # STED sees each reconstruction moved onto its shape's centroid: the noise's own mean and the shift removed
+    for protocol, error in (("encoded", own), ("fitted", fit)):
+        placed = frames + error - error.mean(axis=1, keepdims=True)
+        assert scores[protocol]["sted"] == pytest.approx(T.sted(frames, placed, faces), rel=1e-12)
+    assert "fitted" not in metrics.held_out(_Shift(own, fit), frames, faces, fit=False)
+    assert metrics.held_out(_Shift(own[:1], fit[:1]), frames[:1], faces)["encoded"]["sted"] is None

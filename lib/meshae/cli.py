@@ -55,7 +55,7 @@ MODEL_FILE, REPORT_FILE, CODES_FILE, COMPONENTS_DIR = "model.npz", "report.json"
 CHECKPOINTS_DIR = "checkpoints"
 #: Exit status after Ctrl-C (128 + SIGINT, as shells report it).
 INTERRUPTED = 130
-#: ``meshae.train.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (a test keeps them equal).
+#: ``meshae.train.OPTIMIZERS``, spelled out so that ``--help`` does not import JAX (``train.fit`` refuses others).
 OPTIMIZERS = ("adam", "lbfgs")
 #: ``meshae.train.INITS``, likewise.
 INITS = ("normal", "pca")
@@ -602,24 +602,18 @@ HELD_OUT_NOTE = ("each method on the held-out shapes under two protocols: encode
 
 
 def _held_out_errors(methods: dict, seq, test, quiet: bool, fit: bool = True) -> dict:
-    """report.json's ``held_out``: E_rms and STED of each method (by :data:`METHOD_NAMES` name) on the shapes
-    ``test``, reconstructed by its own map and (``fit``) from codes fitted to the shapes (:data:`HELD_OUT_NOTE`)."""
+    """report.json's ``held_out``: :func:`meshae.metrics.held_out` of each method (by :data:`METHOD_NAMES` name)
+    on the shapes ``test`` (:data:`HELD_OUT_NOTE`)."""
+    from . import metrics
+
     truth = seq.frames[test]
     out = {"note": HELD_OUT_NOTE + ("" if fit else "; fitted left out (--encoder-only)")}
     for name, method in methods.items():
-        out[name] = {"encoded": _errors(truth, method.reconstruct(truth), seq.faces)}
-        if fit:
-            codes = [method.fit_codes(frame) for frame in _progress(truth, f"fitting {METHOD_NAMES[name]}", quiet)]
-            out[name]["fitted"] = _errors(truth, method.decode(np.concatenate(codes)), seq.faces)
+        def codes_of(frames, method=method, name=name):
+            return np.concatenate([method.fit_codes(f) for f in _progress(frames, f"fitting {METHOD_NAMES[name]}",
+                                                                            quiet)])
+        out[name] = metrics.held_out(method, truth, seq.faces, fit=fit, codes_of=codes_of)
     return out
-
-
-def _errors(truth, approx, faces) -> dict:
-    from . import metrics
-
-    placed = approx + (truth.mean(axis=1) - approx.mean(axis=1))[:, None]
-    return {"e_rms": metrics.e_rms(truth, approx),
-            "sted": metrics.sted(truth, placed, faces) if len(truth) > 1 else None}
 
 
 def cmd_reconstruct(args) -> None:

@@ -22,6 +22,7 @@ FULL_SIZES = {
     "articulated": {"n_verts": 3000, "n_frames": 100},
     "flag": {"n_verts": 2500, "n_frames": 100},
     "bumps": {"n_verts": 2500, "n_frames": 60},
+    "posed_body": {"n_verts": 2000, "n_frames": 71},
 }
 
 #: The same in fast mode: at most 1k vertices, so a whole notebook runs in seconds.
@@ -30,16 +31,22 @@ FAST_SIZES = {
     "articulated": {"n_verts": 800, "n_frames": 30},
     "flag": {"n_verts": 500, "n_frames": 30},
     "bumps": {"n_verts": 600, "n_frames": 20},
+    "posed_body": {"n_verts": 700, "n_frames": 30},
 }
 
 #: Sizes for notebooks 09 and 10, which train the autoencoder and five baselines many times: at full mode
-#: smaller than FULL_SIZES so that the whole course still runs in 20 minutes (fast mode uses FAST_SIZES).
+#: smaller than FULL_SIZES so that `make run` stays within its time budget (fast mode uses FAST_SIZES).
 EVALUATION_SIZES = {
-    "twisting_bar": {"n_verts": 1200, "n_frames": 40},
-    "articulated": {"n_verts": 1500, "n_frames": 60},
-    "flag": {"n_verts": 1000, "n_frames": 60},
-    "bumps": {"n_verts": 1200, "n_frames": 40},
+    "twisting_bar": {"n_verts": 800, "n_frames": 40},
+    "articulated": {"n_verts": 1000, "n_frames": 60},
+    "flag": {"n_verts": 800, "n_frames": 60},
+    "bumps": {"n_verts": 800, "n_frames": 40},
+    "posed_body": {"n_verts": 1200, "n_frames": 71},
 }
+
+#: Components of every method in notebook 09, the paper's 50; fast mode fits 10 (training costs grow with K).
+EVALUATION_COMPONENTS = 50
+FAST_EVALUATION_COMPONENTS = 10
 
 #: Training steps of the autoencoder, the authors' 2000 (full batch): what a reader's run of the notebooks trains.
 TRAIN_STEPS = 2000
@@ -59,6 +66,11 @@ def fast_mode() -> bool:
 def train_steps() -> int:
     """The autoencoder's training steps in the current mode: :data:`TRAIN_STEPS`, or :data:`FAST_TRAIN_STEPS`."""
     return FAST_TRAIN_STEPS if fast_mode() else TRAIN_STEPS
+
+
+def evaluation_components() -> int:
+    """K of notebook 09's methods in the current mode: :data:`EVALUATION_COMPONENTS` or the fast one."""
+    return FAST_EVALUATION_COMPONENTS if fast_mode() else EVALUATION_COMPONENTS
 
 
 def dataset_size(name: str) -> dict:
@@ -86,7 +98,14 @@ def shared_model_file(name: str) -> Path:
     return Path(__file__).resolve().parents[2] / "build" / "models" / f"{name}-{mode}.npz"
 
 
-def describe() -> str:
-    """One line a notebook prints so the reader knows which sizes ran."""
+def describe(*names: str, evaluation: bool = False) -> str:
+    """One line a notebook prints so the reader knows which sizes ran: the mode, the training steps, and for each
+    dataset in ``names`` its vertex target and frames from the table in use (``evaluation``: the many-model
+    notebooks' :func:`evaluation_size`, else :func:`dataset_size`)."""
     mode = "fast (MESHAE_FAST=1)" if fast_mode() else "full"
-    return f"meshae sizes: {mode}; training steps {train_steps()}"
+    sizes = [(name, (evaluation_size if evaluation else dataset_size)(name)) for name in names]
+    table = "FAST_SIZES" if fast_mode() else "EVALUATION_SIZES" if evaluation else "FULL_SIZES"
+    listed = "; ".join(f"{name} ~{s['n_verts']} vertices x {s['n_frames']} frames" for name, s in sizes)
+    components = f"; components {evaluation_components()}" if evaluation else ""
+    return (f"meshae sizes: {mode}; training steps {train_steps()}{components}"
+            + (f"; {table}: {listed}" if sizes else ""))

@@ -12,10 +12,11 @@ keeps an under-determined code (fewer constraints than unknowns) near the traini
 
 Differentiating through the solve: ``p = S b + c`` is affine and L symmetric, so the backward pass of the solve
 is ``S^T g``, one more solve against the *same* factor (:meth:`meshae.acap.ReconstructionSolver.adjoint`). The
-decoder and ``b = M T`` are JAX (:func:`rhs_function`, differentiated by :func:`jax.vjp`); the solve and its
-adjoint run in scipy between the compiled pieces, and scipy's L-BFGS-B drives the fit. No compiled program calls
-back into Python (a callback reading its argument waits for XLA's thread pool, which on one CPU core is the
-thread that waits for the callback).
+decoder and ``b = M T`` are JAX (:func:`rhs`, differentiated by :func:`jax.vjp`); the solve and its adjoint run
+in scipy between the compiled pieces, and scipy's L-BFGS-B drives the fit (:func:`fit_code`). The compiled
+pieces take the decoder's parameters and M as arguments, so every model of one mesh shares one compilation. No
+compiled program calls back into Python (a callback reading its argument waits for XLA's thread pool, which on
+one CPU core is the thread that waits for the callback).
 
 :func:`farthest_point_samples` picks the control vertices as the paper does: the first at random, each next one
 the vertex farthest, in geodesic distance on the surface, from those already chosen.
@@ -26,8 +27,8 @@ Taught in notebook 10 (``10_control_points.ipynb``).
 from __future__ import annotations
 
 import time
-import weakref
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -42,12 +43,9 @@ from .network import decode_scaled
 #: float32's machine epsilon: the decoder's arithmetic, below whose resolution the fit stops.
 EPS32 = float(np.finfo(np.float32).eps)
 
-# Compiled fitters and training weights, per model or fitted basis: kept here, not on the objects, and dropped
-# when the object is garbage collected or (a basis) fitted again, which replaces its components array.
-_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-_ROWS = np.array([p for p, _ in acap.S_INDEX])
-_COLS = np.array([q for _, q in acap.S_INDEX])
+# the position in the 6 scale/shear channels of each entry of the symmetric S (acap.S_INDEX's order)
+_S_ENTRY = tuple(tuple(next(k for k, pq in enumerate(acap.S_INDEX) if set(pq) == {p, q}) for q in range(3))
+                 for p in range(3))
 
 
 def farthest_point_samples(verts: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
@@ -88,34 +86,79 @@ def gradients_jax(feats):
                    jnp.stack([r[..., 2], zero, -r[..., 0]], -1),
                    jnp.stack([-r[..., 1], r[..., 0], zero], -1)], -2)
     R = jnp.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
-    S = jnp.zeros(feats.shape[:-1] + (3, 3), feats.dtype)
-    S = S.at[..., _ROWS, _COLS].set(feats[..., 3:]).at[..., _COLS, _ROWS].set(feats[..., 3:])
+    S = jnp.stack([jnp.stack([feats[..., 3 + k] for k in row], -1) for row in _S_ENTRY], -2)
     return R @ S
 
 
+def rhs_operator_jax(geometry: acap.RestGeometry) -> jsparse.BCOO:
+    """M of :func:`meshae.acap.rhs_operator` as a JAX sparse matrix (V, 3V) (float32, or float64 when made under
+    ``jax.enable_x64()``): an argument of the compiled programs, so that every model of a mesh shares them."""
+    M = acap.rhs_operator(geometry).tocoo()
+    real, index = (jax.dtypes.canonicalize_dtype(t) for t in (np.float64, np.int64))
+    return jsparse.BCOO((jnp.asarray(M.data, real), jnp.asarray(np.stack([M.row, M.col], 1), index)), shape=M.shape)
+
+
+def rhs(M: jsparse.BCOO, feats):
+    """The right-hand side ``b = M T`` (V, 3) of the ACAP solve for unscaled features (V, 9), T =
+    :func:`gradients_jax`, M from :func:`rhs_operator_jax`; differentiable. The positions are
+    ``solver.solve(b[None])[0]`` (scipy, on the host); a gradient g of the positions comes back to b as
+    ``solver.adjoint(g[None])[0]``."""
+    T = gradients_jax(feats)                                  # (V, 3, 3): T[i, alpha, beta]
+    return M @ jnp.transpose(T, (2, 0, 1)).reshape(3 * feats.shape[0], 3)   # row beta * V + i, column alpha
+
+
 def rhs_function(geometry: acap.RestGeometry):
-    """``rhs(feats) -> b (V, 3)`` in JAX, differentiable: the right-hand side ``b = M T`` of the ACAP solve for
-    unscaled features (V, 9), T = :func:`gradients_jax`, M the sparse operator of :func:`meshae.acap.rhs_operator`
-    (a :class:`jax.experimental.sparse.BCOO`, float32, or float64 when made under ``jax.enable_x64()``). The
-    positions are ``solver.solve(b[None])[0]`` (scipy, on the
-    host); a gradient g of the positions comes back to b as ``solver.adjoint(g[None])[0]``.
-    """
-    n = geometry.n_verts
-    M = jsparse.BCOO.from_scipy_sparse(acap.rhs_operator(geometry).astype(jax.dtypes.canonicalize_dtype(np.float64)))
+    """``rhs(feats) -> b (V, 3)``: :func:`rhs` with the mesh's M bound."""
+    return partial(rhs, rhs_operator_jax(geometry))
 
-    def rhs(feats):
-        T = gradients_jax(feats)                              # (V, 3, 3): T[i, alpha, beta]
-        planar = jnp.transpose(T, (2, 0, 1)).reshape(3 * n, 3)  # row beta * V + i, column alpha
-        return M @ planar
 
-    return rhs
+def decoder_features(theta, z):
+    """Unscaled features (V, 9) of code ``z`` (K,) for ``theta = (params, op, lo, hi)`` of
+    :func:`decoder_theta`: the decoder (Eq. 3), then the feature scaler's inverse."""
+    params, op, lo, hi = theta
+    X = decode_scaled(params, op, z[None].astype(jnp.float32))[0]
+    return lo + (X + acap.FeatureScaler.LIMIT) * (hi - lo) / (2 * acap.FeatureScaler.LIMIT)
+
+
+def decoder_theta(model) -> tuple:
+    """``theta`` of :func:`decoder_features` for a trained :class:`meshae.model.Model`."""
+    lo, hi = (jnp.asarray(a, jnp.float32) for a in model.scaler.bounds())
+    return jax.tree_util.tree_map(jnp.asarray, model.params), model.neighbour_operator(), lo, hi
+
+
+def affine_features(theta, w):
+    """Features (V, 9) of a basis on ACAP features at weights ``w`` (K,): affine, F(w) = F(0) + w G, with
+    ``theta = (F(0) (9V,), G (K, 9V))`` of :func:`affine_theta`."""
+    F0, G = theta
+    return (F0 + w @ G).reshape(-1, 9)
+
+
+def affine_theta(method) -> tuple:
+    """``theta`` of :func:`affine_features`, read off a fitted basis on ACAP features."""
+    K = method.n_components
+    F0 = method.decode_features(np.zeros((1, K)))[0].reshape(-1)
+    G = method.decode_features(np.eye(K)).reshape(K, -1) - F0
+    return jnp.asarray(F0, jnp.float32), jnp.asarray(G, jnp.float32)
+
+
+@partial(jax.jit, static_argnums=0)
+def _linearised(features, theta, M, u, mean, std):
+    """b(u) and its pullback in one compiled call (the pullback, a jax.tree_util.Partial of the residuals, is
+    applied by :func:`_pull`, so the gradient does not compute the forward pass again). Compiled once per
+    ``features`` function and array shapes: every model of one mesh shares it."""
+    return jax.vjp(lambda v: rhs(M, features(theta, mean + std * v)), u)
+
+
+@jax.jit
+def _pull(pullback, g):
+    return pullback(g)[0]
 
 
 @dataclass(frozen=True)
 class ControlFit:
-    """Result of a control-point fit (:func:`code_fitter`): ``code`` (K,), ``positions`` (V, 3) (translated
-    onto the targets), ``loss`` the objective at the start and after each iteration, ``control_error`` (RMS
-    distance at the control points, in the data's units), ``seconds``."""
+    """Result of a control-point fit (:func:`fit_code`): ``code`` (K,), ``positions`` (V, 3) (translated onto
+    the targets), ``loss`` the objective at the start and after each iteration, ``control_error`` (RMS distance at
+    the control points, in the data's units), ``seconds``."""
 
     code: np.ndarray
     positions: np.ndarray
@@ -124,93 +167,65 @@ class ControlFit:
     seconds: float
 
 
-def code_fitter(features_of, n_code: int, solver: acap.ReconstructionSolver, *, prior: float = 1e-3):
-    """A function ``fit(control, targets, code_mean=None, code_std=None, steps=60, start=None) -> ControlFit``
-    that finds the code whose decoded shape meets the targets at the control vertices (the module's objective).
+def fit_code(features, theta, solver: acap.ReconstructionSolver, control, targets, code_mean, code_std, *,
+             prior: float = 1e-3, steps: int = 60, start=None) -> ControlFit:
+    """The code whose decoded shape meets ``targets`` (C, 3) at the vertices ``control`` (C,): the module's
+    objective, minimised by scipy's L-BFGS-B.
 
-    ``features_of(code (K,)) -> (V, 9)`` unscaled features in JAX (a decoder, or a linear basis in feature space);
-    ``solver`` the reconstruction solve of the mesh. In ``fit``: ``control`` (C,) vertex indices, ``targets``
-    (C, 3); ``code_mean``, ``code_std`` (K,) of the training codes (the prior's centre and scale; default 0
-    and 1); ``start`` (K,) the code to start from (default ``code_mean``).
+    ``features(theta, code (K,)) -> (V, 9)`` unscaled features in JAX, a module-level function
+    (:func:`decoder_features`, :func:`affine_features`) and ``theta`` its arrays; ``solver`` the mesh's
+    reconstruction solve; ``code_mean``, ``code_std`` (K,) the prior's centre and scale (the training codes');
+    ``start`` (K,) the code to start from (default ``code_mean``).
 
     The unknown is u = (z - code_mean) / code_std. Each evaluation of the objective and its gradient: b(u) through
     the decoder (compiled), x = S b + c (scipy), the objective and dE/dx on the host in float64, S^T dE/dx
-    (scipy), and the decoder's vector-Jacobian product (compiled). scipy's L-BFGS-B runs at most ``steps``
-    iterations, fewer when an iteration lowers the objective by less than float32's resolution of its starting
-    value (the decoder's rounding is the floor) or its line search finds no lower value.
+    (scipy), and the decoder's vector-Jacobian product (compiled). L-BFGS-B runs at most ``steps`` iterations,
+    fewer when an iteration lowers the objective by less than float32's resolution of its starting value (the
+    decoder's rounding is the floor) or its line search finds no lower value.
     """
-    rhs = rhs_function(solver.geometry)
+    control = np.asarray(control, np.int64)
+    targets = np.asarray(targets, np.float64)
+    if targets.shape != (len(control), 3) or not np.isfinite(targets).all():
+        raise ValueError(f"targets must be finite ({len(control)}, 3) positions of the control vertices, "
+                         f"got shape {targets.shape}")
+    started = time.perf_counter()
+    M = rhs_operator_jax(solver.geometry)
+    mean, std = np.asarray(code_mean, np.float64), np.maximum(np.asarray(code_std, np.float64), 1e-6)
+    mean32, std32 = jnp.asarray(mean, jnp.float32), jnp.asarray(std, jnp.float32)
+    u0 = np.zeros(len(mean)) if start is None else (np.asarray(start, np.float64).reshape(len(mean)) - mean) / std
 
-    def forward(u, mean, std):
-        return rhs(features_of(mean + std * u))
+    def positions(u):
+        b, pullback = _linearised(features, theta, M, jnp.asarray(u, jnp.float32), mean32, std32)
+        return solver.solve(np.asarray(b, np.float64)[None])[0], pullback
 
-    # b and its pullback in one compiled call: the pullback (a jax.tree_util.Partial of the residuals) is returned
-    # and applied by a second, so the gradient does not compute the forward pass again
-    linearised = jax.jit(lambda u, mean, std: jax.vjp(lambda v: forward(v, mean, std), u))
-    pull = jax.jit(lambda pullback, g: pullback(g)[0])
+    def objective(u):
+        x, pullback = positions(u)
+        d = targets - x[control]
+        d -= d.mean(axis=0)                              # the best translation, in closed form
+        dx = np.zeros_like(x)
+        np.add.at(dx, control, -2.0 * d / len(control))  # centring is a projection: dE/dx_c = -2 (P d)_c / C
+        g = _pull(pullback, jnp.asarray(solver.adjoint(dx[None])[0], jnp.float32))
+        value = np.sum(d * d) / len(control) + prior * np.mean(u * u)
+        return value, np.asarray(g, np.float64) + 2.0 * prior * u / len(u)
 
-    def fit(control, targets, code_mean=None, code_std=None, steps: int = 60, start=None) -> ControlFit:
-        control = np.asarray(control, np.int64)
-        targets = np.asarray(targets, np.float64)
-        if targets.shape != (len(control), 3) or not np.isfinite(targets).all():
-            raise ValueError(f"targets must be finite ({len(control)}, 3) positions of the control vertices, "
-                             f"got shape {targets.shape}")
-        mean = jnp.zeros(n_code, jnp.float32) if code_mean is None else jnp.asarray(code_mean, jnp.float32)
-        std = (jnp.ones(n_code, jnp.float32) if code_std is None
-               else jnp.maximum(jnp.asarray(code_std, jnp.float32), 1e-6))
-        started = time.perf_counter()
-        u0 = (np.zeros(n_code) if start is None
-              else (np.asarray(start, np.float64).reshape(n_code) - np.asarray(mean)) / np.asarray(std))
+    history = [objective(u0)[0]]
+    scale = history[0] if history[0] > 0 else 1.0
 
-        def positions(u):
-            b, pullback = linearised(jnp.asarray(u, jnp.float32), mean, std)
-            return solver.solve(np.asarray(b, np.float64)[None])[0], pullback
+    def scaled(u):          # the objective relative to where it starts, so that ftol is relative to that too
+        value, grad = objective(u)
+        return value / scale, grad / scale
 
-        def objective(u):
-            x, pullback = positions(u)
-            d = targets - x[control]
-            d -= d.mean(axis=0)                              # the best translation, in closed form
-            dx = np.zeros_like(x)
-            np.add.at(dx, control, -2.0 * d / len(control))  # centring is a projection: dE/dx_c = -2 (P d)_c / C
-            g = pull(pullback, jnp.asarray(solver.adjoint(dx[None])[0], jnp.float32))
-            value = np.sum(d * d) / len(control) + prior * np.mean(u * u)
-            return value, np.asarray(g, np.float64) + 2.0 * prior * u / n_code
-
-        history = [objective(u0)[0]]
-        scale = history[0] if history[0] > 0 else 1.0
-
-        def scaled(u):          # the objective relative to where it starts, so that ftol is relative to that too
-            value, grad = objective(u)
-            return value / scale, grad / scale
-
-        # the decoder is float32: a decrease below float32's resolution of the starting objective is rounding,
-        # not progress, and a line search that looks for one evaluates maxls times in vain
-        result = scipy.optimize.minimize(
-            scaled, u0, jac=True, method="L-BFGS-B",
-            callback=lambda intermediate_result: history.append(float(intermediate_result.fun) * scale),
-            options={"maxiter": int(steps), "ftol": EPS32, "gtol": 0.0})
-        u = result.x if result.fun * scale <= history[0] else u0
-        x = positions(u)[0]
-        x += (targets - x[control]).mean(axis=0)
-        error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
-        code = np.asarray(mean, np.float64) + np.asarray(std, np.float64) * u
-        return ControlFit(code, x, np.asarray(history, np.float64), error, time.perf_counter() - started)
-
-    return fit
-
-
-def model_features_function(model):
-    """``features(z (K,)) -> (V, 9)`` unscaled, in JAX, for a trained :class:`meshae.model.Model`."""
-    params = jax.tree_util.tree_map(jnp.asarray, model.params)
-    op = model.neighbour_operator()
-    lo, hi = (jnp.asarray(a, jnp.float32) for a in model.scaler.bounds())
-    limit = model.scaler.LIMIT
-
-    def features(z):
-        X = decode_scaled(params, op, z[None].astype(jnp.float32))[0]
-        return lo + (X + limit) * (hi - lo) / (2 * limit)
-
-    return features
+    # the decoder is float32: a decrease below float32's resolution of the starting objective is rounding,
+    # not progress, and a line search that looks for one evaluates maxls times in vain
+    result = scipy.optimize.minimize(
+        scaled, u0, jac=True, method="L-BFGS-B",
+        callback=lambda intermediate_result: history.append(float(intermediate_result.fun) * scale),
+        options={"maxiter": int(steps), "ftol": EPS32, "gtol": 0.0})
+    u = result.x if result.fun * scale <= history[0] else u0
+    x = positions(u)[0]
+    x += (targets - x[control]).mean(axis=0)
+    error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
+    return ControlFit(mean + std * u, x, np.asarray(history, np.float64), error, time.perf_counter() - started)
 
 
 def scaled_prior(prior: float, rest, caller: str) -> float:
@@ -225,7 +240,7 @@ def scaled_prior(prior: float, rest, caller: str) -> float:
 
 def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60, start=None,
               isotropic: bool = False) -> ControlFit:
-    """:func:`code_fitter` for an autoencoder: its decoder, solver, and training codes (the prior's centre and
+    """:func:`fit_code` for an autoencoder: its decoder, solver, and training codes (the prior's centre and
     scale, and the start unless ``start`` (K,) gives one).
 
     ``isotropic``: scale the prior by the training codes' overall spread (the RMS of their standard deviations)
@@ -237,9 +252,8 @@ def fit_model(model, control, targets, *, prior: float = 1e-3, steps: int = 60, 
     if codes is None:
         raise MeshError("this model holds no training codes (model.train_codes); the control-point fit starts "
                         "from their mean")
-    fitter = _memo(model, ("control_fitter", prior), lambda: code_fitter(
-        model_features_function(model), model.n_components, model.solver(), prior=prior))
-    return fitter(control, targets, codes.mean(axis=0), _spread(codes, isotropic), steps, start)
+    return fit_code(decoder_features, decoder_theta(model), model.solver(), control, targets, codes.mean(axis=0),
+                    _spread(codes, isotropic), prior=prior, steps=steps, start=start)
 
 
 def _spread(codes, isotropic: bool) -> np.ndarray:
@@ -266,15 +280,7 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
     control = np.asarray(control, np.int64)
     targets = np.asarray(targets, np.float64)
     K = method.n_components
-    W_train = None
-    if train_frames is not None:      # the training weights, computed once per training set
-        entries = _entries(method)
-        cached = entries.get("control_train_weights")
-        if cached is None or cached[0] is not train_frames:
-            cached = entries["control_train_weights"] = (train_frames, method.project(train_frames))
-        W_train = cached[1]
-    elif getattr(method, "train_weights", None) is not None:
-        W_train = method.train_weights
+    W_train = method.project(train_frames) if train_frames is not None else getattr(method, "train_weights", None)
     mean = np.zeros(K) if W_train is None else W_train.mean(axis=0)
     std = np.ones(K) if W_train is None else _spread(W_train, isotropic)
     if method.space == "positions":
@@ -293,41 +299,10 @@ def fit_linear(method, control, targets, *, train_frames=None, prior: float = 1e
         x = x + (targets - x[control]).mean(axis=0)
         error = float(np.sqrt(np.mean(np.sum((x[control] - targets) ** 2, axis=-1))))
         return ControlFit(w, x, np.array([]), error, time.perf_counter() - started)
-    fitter = _memo(method, ("control_fitter", prior), lambda: code_fitter(
-        _affine_features(method), K, method.solver(), prior=prior))
-    return fitter(control, targets, mean, std, steps, start)
+    return fit_code(affine_features, affine_theta(method), method.solver(), control, targets, mean, std,
+                    prior=prior, steps=steps, start=start)
 
 
-def _affine_features(method):
-    """``features(w) -> (V, 9)`` of a basis on ACAP features: affine in the weights, F(w) = F(0) + w G, with G's
-    rows read off the basis itself."""
-    K = method.n_components
-    F0 = method.decode_features(np.zeros((1, K)))[0].reshape(-1)
-    G = method.decode_features(np.eye(K)).reshape(K, -1) - F0
-    F0, G = jnp.asarray(F0, jnp.float32), jnp.asarray(G, jnp.float32)
-
-    def features(w):
-        return (F0 + w @ G).reshape(-1, 9)
-
-    return features
-
-
-def _entries(owner) -> dict:
-    """``owner``'s memo, emptied when what it was computed from changed: a model's parameters (replaced, not
-    mutated, by training) or a basis's components (replaced by every ``fit``)."""
-    state = owner.params if hasattr(owner, "params") else owner.components   # a Model's components are rebuilt
-    entry = _MEMO.get(owner)
-    if entry is None or entry[0] is not state:
-        entry = _MEMO[owner] = (state, {})
-    return entry[1]
-
-
-def _memo(owner, key, make):
-    entries = _entries(owner)
-    if key not in entries:
-        entries[key] = make()
-    return entries[key]
-
-
-__all__ = ["ControlFit", "code_fitter", "farthest_point_samples", "fit_linear", "fit_model", "gradients_jax",
-           "model_features_function", "rhs_function"]
+__all__ = ["ControlFit", "affine_features", "affine_theta", "decoder_features", "decoder_theta",
+           "farthest_point_samples", "fit_code", "fit_linear", "fit_model", "gradients_jax", "rhs", "rhs_function",
+           "rhs_operator_jax"]

@@ -1,7 +1,8 @@
 """Error measures between shapes (``docs/authors-code.md``, "Evaluation").
 
 :func:`e_rms` is the paper's E_rms; :func:`sted` is STED (Vasa and Skala 2011), implemented in
-``meshae._sted`` with its parameters documented there.
+``meshae._sted`` with its parameters documented there. :func:`held_out` scores a method on unseen shapes under
+both protocols, for the command line, notebook 09 and the benchmarks alike.
 
 Taught in notebook 09 (``09_evaluation.ipynb``).
 """
@@ -13,7 +14,7 @@ import numpy as np
 from ._sted import sted
 from .errors import MeshError
 
-__all__ = ["e_rms", "sted"]
+__all__ = ["e_rms", "held_out", "sted"]
 
 
 def e_rms(truth, approx) -> float:
@@ -31,3 +32,25 @@ def e_rms(truth, approx) -> float:
     a = a - a.mean(axis=-2, keepdims=True)
     b = b - b.mean(axis=-2, keepdims=True)
     return float(1000.0 * np.linalg.norm(a - b) / np.sqrt(a.size))
+
+
+def held_out(method, truth, faces, *, fit: bool = True, codes_of=None) -> dict:
+    """``method`` on unseen shapes ``truth`` (N, V, 3) under both protocols: ``{"encoded": scores, "fitted":
+    scores}`` with scores ``{"e_rms": ..., "sted": ...}``.
+
+    *encoded* reconstructs each shape by the method's own map (``method.reconstruct``: the autoencoder's encoder,
+    a basis's projection), *fitted* from codes fitted to its positions (``method.fit_codes``; ``codes_of``,
+    when given, computes them instead: a progress bar, say); ``fit=False`` leaves *fitted* out. STED takes the
+    shapes as one sequence in their order, each reconstruction first moved onto its shape's centroid (an ACAP
+    reconstruction fixes a shape, not where it is); None for a single shape.
+    """
+    truth = np.asarray(truth, np.float64)
+    recon = {"encoded": method.reconstruct(truth)}
+    if fit:
+        recon["fitted"] = method.decode(codes_of(truth) if codes_of else method.fit_codes(truth))
+    out = {}
+    for protocol, approx in recon.items():
+        placed = approx + (truth.mean(axis=1) - approx.mean(axis=1))[:, None]
+        out[protocol] = {"e_rms": e_rms(truth, approx),
+                         "sted": sted(truth, placed, faces) if len(truth) > 1 else None}
+    return out
