@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 from _meshes import tube  # noqa: E402  (benchmarks/, on the path when run as a script)
 
 from meshae import acap  # noqa: E402
-from meshae._acap_consistency import axis_angle, bfs_levels, graph_of, propagate, refine  # noqa: E402
+from meshae.acap.consistency import axis_angle, bfs_levels, graph_of, propagate, refine  # noqa: E402
 
 
 def animate(V: np.ndarray, n_frames: int, length: float = 10.0) -> np.ndarray:

@@ -274,16 +274,17 @@ def test_numerics_never_import_plotting(path):
 
 def test_acap_stands_alone():
     """The representation depends on no other part of the method (the network builds on it, not vice versa)."""
-    path = LIB / "acap.py"
-    if not path.exists():
-        pytest.skip("meshae.acap not written yet")
-    allowed = {"", "errors", "mesh", "sequence", "config"}
-    for mod in _imports(path):
-        local = _local(mod)
-        assert local in allowed or local.startswith("_acap"), f"acap imports {mod}"
+    package = sorted((LIB / "acap").glob("*.py"))
+    allowed = {"", "errors", "mesh"} | {p.stem for p in package}
+    for path in package:
+        for mod in _imports(path):
+            assert _local(mod) in allowed, f"acap/{path.name} imports {mod}"
 
 
-@pytest.mark.parametrize("path", sorted(LIB.glob("*.py")), ids=lambda p: p.name)
+METHOD = sorted(p for p in LIB.rglob("*.py") if "course" not in p.relative_to(LIB).parts)
+
+
+@pytest.mark.parametrize("path", METHOD, ids=lambda p: str(p.relative_to(LIB)))
 def test_the_method_never_imports_the_course_tooling(path):
     """meshae.course (checks, nbgrader, self-checks) sits beside the method: the method's modules never need it."""
     bad = {m for m in _imports(path) if _local(m) == "course" or m.startswith("meshae.course")}
@@ -300,18 +301,25 @@ def _taught_in(path: Path) -> list[str]:
     return found.group(1).split(", ") if found else []
 
 
-@pytest.mark.parametrize("path", sorted(p for p in LIB.glob("*.py") if p.stem not in NOT_TAUGHT), ids=lambda p: p.name)
+def _module(path: Path) -> str:
+    """lib/meshae/acap/feature.py -> 'meshae.acap.feature'."""
+    return ".".join(path.relative_to(LIB.parent).with_suffix("").parts)
+
+
+@pytest.mark.parametrize("path", [p for p in METHOD if p.stem not in NOT_TAUGHT], ids=lambda p: str(p.relative_to(LIB)))
 def test_every_library_module_names_the_notebook_that_teaches_it(path):
     """d2l's rule: each exported piece traces to its notebook. The docstring names it, the notebook exists, and it
-    uses the module (a private module counts as used where the public module that imports it is taught)."""
+    uses the module (a private module counts as used where the public module that imports it is taught; a module
+    of a package, where the package's names from it are used)."""
     numbers = _taught_in(path)
     assert numbers, f"{path.name}: its docstring has no 'Taught in notebook NN (...)' line"
     by_number = {p.name[:2]: p for p in NOTEBOOKS}
     users = [q.stem for q in LIB.glob("*.py") if path.stem in {_local(m) for m in _imports(q)}]
-    meshae = importlib.import_module("meshae")   # the module itself, or what meshae re-exports from it
-    exported = [name for name in meshae.__all__
-                if getattr(getattr(meshae, name), "__module__", "") == f"meshae.{path.stem}"]
-    handles = "(" + "|".join([rf"{path.stem}\.\w", rf"import .*\b{path.stem}"] + exported) + ")"
+    parent = importlib.import_module(_module(path).rsplit(".", 1)[0])   # meshae, or the package holding it
+    exported = [name for name in getattr(parent, "__all__", [])
+                if getattr(getattr(parent, name), "__module__", "") == _module(path)]
+    prefix = "" if parent.__name__ == "meshae" else rf"{parent.__name__.split('.')[-1]}\."
+    handles = "(" + "|".join([rf"{path.stem}\.\w", rf"import .*\b{path.stem}"] + [prefix + e for e in exported]) + ")"
     for n in numbers:
         assert n in by_number, f"{path.name}: notebook {n} does not exist"
         if path.stem.startswith("_"):
@@ -319,7 +327,7 @@ def test_every_library_module_names_the_notebook_that_teaches_it(path):
                 f"{path.name}: no public module that imports it is taught in notebook {n}"
         else:
             assert re.search(rf"\b{handles}\b", _code(by_number[n])), \
-                f"{path.name}: notebook {n} never uses meshae.{path.stem}"
+                f"{path.name}: notebook {n} never uses {_module(path)}"
         assert by_number[n].name in path.read_text(), f"{path.name}: name notebook {n}'s file, for the reader"
 
 

@@ -224,23 +224,6 @@ def test_unknown_init_and_pca_init_with_several_layers_are_refused(bar):
         tr.fit(bar, n_components=3, steps=2, progress=False, init="pca", layers=2)
 
 
-def test_a_checkpoint_from_before_the_optimizer_and_init_settings_still_resumes(bar, tmp_path):
-    kw = dict(n_components=3, progress=False, checkpoint_every=2)
-    full = tr.fit(bar, steps=4, **kw)
-    tr.fit(bar, steps=2, checkpoint_dir=tmp_path, **kw)
-    path = tmp_path / "step_000002.npz"
-    with np.load(path) as f:
-        arrays = {k: f[k] for k in f.files}
-    settings = json.loads(str(arrays["settings"]))
-    del settings["optimizer"], settings["init"]
-    arrays["settings"] = np.array(json.dumps(settings))
-    np.savez(path, **arrays)
-    resumed = tr.fit(bar, steps=4, resume=path, checkpoint_dir=tmp_path, **kw)
-    assert np.array_equal(resumed.params["C"], full.params["C"])
-    with pytest.raises(ValueError, match="optimizer='adam' \\(now 'lbfgs'\\)"):
-        tr.fit(bar, steps=4, resume=path, optimizer="lbfgs", **kw)
-
-
 def test_checkpoints_never_overwrite_another_run(bar, tmp_path):
     tr.fit(bar, n_components=3, steps=2, progress=False, checkpoint_every=1, checkpoint_dir=tmp_path)
     with pytest.raises(FileExistsError, match="resume"):

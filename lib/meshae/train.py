@@ -591,8 +591,6 @@ def _resume(resume, problem: TrainingData, settings: TrainSettings, opt, params,
         raise MeshError(f"{path}: this checkpoint was made from other training data (another mesh, other frames "
                         "or other feature settings); it cannot resume this run")
     saved = json.loads(str(arrays["settings"]))
-    saved.setdefault("init", "normal")  # checkpoints written before init existed started the authors' way
-    saved.setdefault("optimizer", "adam")  # checkpoints written before the option existed were Adam's
     now = settings.as_dict()
     differ = [k for k in now if k != "steps" and saved.get(k) != now[k]]
     if differ:

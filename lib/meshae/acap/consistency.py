@@ -1,6 +1,5 @@
 """Consistent axis-angle: choosing each vertex's rotation vector among its 2-pi representatives.
 
-Private module; the public names are re-exported by :mod:`meshae.acap`.
 
 A rotation with principal axis w and angle theta in [0, pi] is represented by every vector of the lattice
 ``{w (theta + 2 pi k) : k integer}`` on its axis line. The paper's set Omega (Section 3) writes the same
@@ -33,15 +32,15 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, shortest_path
 
-from ._acap_rotations import IDENTITY_ANGLE, rotation_log
+from .. import mesh as _mesh
+from ..errors import MeshError
+from .rotations import IDENTITY_ANGLE, rotation_exp, rotation_log
 
 TWO_PI = 2.0 * np.pi
 
 
 def graph_of(faces: np.ndarray, n_verts: int) -> sp.csr_matrix:
     """Unweighted symmetric adjacency (V, V) CSR of the mesh edges: the graph E sums over."""
-    from . import mesh as _mesh
-
     return sp.csr_matrix(_mesh.adjacency(faces, n_verts))
 
 
@@ -50,8 +49,6 @@ def consistency_objective(r: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
     ``r`` is (N, V, 3) rotation vectors (or (V, 3), giving a scalar array).
     """
-    from . import mesh as _mesh
-
     return _objective(np.asarray(r, dtype=np.float64), _mesh.edges(np.asarray(faces, dtype=np.int64)))
 
 
@@ -283,6 +280,9 @@ def refine(r: np.ndarray, w: np.ndarray, theta: np.ndarray, free: np.ndarray, gr
     return np.ascontiguousarray(rv.transpose(1, 0, 2)), sweeps
 
 
+_refine = refine   # consistent_rotation_vectors' argument ``refine`` (a bool) shadows the function there
+
+
 def _single_sweep(rv, active, blocks, wv, tv, fv, deg) -> np.ndarray:
     """One Gauss-Seidel sweep over the colour classes on frames ``active``; which frames changed."""
     n, n_frames = rv.shape[:2]
@@ -345,9 +345,35 @@ def _pair_sweep(rv, active, eclasses, wv, G, deg) -> np.ndarray:
     return changed
 
 
-def consistent_rotation_vectors(R_or_logs: np.ndarray, faces: np.ndarray, root: int = 0, refine_: bool = True,
+def consistent_rotation_vectors(R_or_logs: np.ndarray, faces: np.ndarray, root: int = 0, refine: bool = True,
                                 return_info: bool = False, sequence: bool = True, max_sweeps: int = 100):
-    """See :func:`meshae.acap.consistent_rotation_vectors` (public wrapper with the documented signature)."""
+    """Consistent rotation vectors (axis times angle) of per-vertex rotations, (N, V, 3) float64.
+
+    Parameters
+    ----------
+    R_or_logs : (N, V, 3, 3) rotations, or (N, V, 3) rotation vectors (any representative; reduced to the
+        principal one first). A single frame (V, 3[, 3]) is promoted to N = 1.
+    faces : (F, 3) the mesh, whose edges define the consistency objective.
+    root : the BFS root vertex (other connected components use their lowest-index vertex).
+    refine : run the refinement after the propagation.
+    return_info : also return a dict with ``objective_propagated`` and ``objective_refined`` ((N,) arrays of
+        ``E_m = sum_edges |r_i - r_j|^2``; refined <= propagated, always) and ``sweeps``.
+    sequence : the frames are an ordered animation: the root's representative follows itself from frame to
+        frame (frame 0: principal), so no jump appears where its angle crosses 180 degrees. ``False`` for
+        unordered poses: every frame's root is principal (the released code's choice).
+    max_sweeps : cap on refinement sweeps.
+
+    Each vertex's representatives are ``w (theta + 2 pi k)`` (k integer: it encodes the paper's axis sign and
+    cycle integer together, see this module's docstring); the identity (theta < 1e-9) has a free axis.
+    The choice minimises ``E_m = sum over mesh edges |r_i - r_j|^2`` per frame with the roots fixed:
+    breadth-first propagation (:func:`propagate`, nearest representative to the BFS parent's, level by level,
+    vectorised over a level's vertices and all frames), then refinement (:func:`refine`: colour-class
+    Gauss-Seidel with exact per-vertex minimisers, plus edge-pair moves around defects, monotone acceptance).
+    A second start, propagated toward the mean of already-assigned neighbours (``target="visited"``), is
+    refined too and each frame keeps the lower E. No integer-programming solver is needed; on small meshes the
+    tests compare with exhaustive enumeration (optimum reached in 37 of 40 random or rough fields on each of
+    two meshes, mean gap 0.5% and 2.1%).
+    """
     x = np.asarray(R_or_logs, dtype=np.float64)
     if x.shape[-2:] == (3, 3):
         x = rotation_log(x)
@@ -356,26 +382,24 @@ def consistent_rotation_vectors(R_or_logs: np.ndarray, faces: np.ndarray, root: 
     if x.ndim != 3 or x.shape[2] != 3:
         raise ValueError(f"expected (N, V, 3) rotation vectors or (N, V, 3, 3) rotations, got {x.shape}")
     if not np.isfinite(x).all():
-        from .errors import MeshError
-
         m, i = np.unravel_index(int(np.argmax(~np.isfinite(x).all(-1))), x.shape[:2])
         raise MeshError(f"non-finite rotations, e.g. frame {m} vertex {i}")
     n = x.shape[1]
     G = graph_of(faces, n)
     # Reduce any input vector to its principal representative (angle in [0, pi]) first.
-    x = rotation_log(_exp(x)) if (np.linalg.norm(x, axis=-1) > np.pi).any() else x
+    x = rotation_log(rotation_exp(x)) if (np.linalg.norm(x, axis=-1) > np.pi).any() else x
     w, theta, free = axis_angle(x)
     edges = np.c_[sp.triu(G, k=1).tocoo().row, sp.triu(G, k=1).tocoo().col]
     r = propagate(w, theta, free, G, root, sequence)
     e_prop = _objective(r, edges)
     info = {"objective_propagated": e_prop, "objective_refined": e_prop, "sweeps": 0}
-    if refine_:
+    if refine:
         roots, _, _ = bfs_levels(G, root)
         classes = colour_classes(G)
-        r, sweeps = refine(r, w, theta, free, G, roots, max_sweeps, classes)
+        r, sweeps = _refine(r, w, theta, free, G, roots, max_sweeps, classes)
         # a second start, propagated toward the mean of the assigned neighbours, refined too; each frame keeps
         # the lower objective (never above the first start's, so refinement stays monotone)
-        r2, sweeps2 = refine(propagate(w, theta, free, G, root, sequence, "visited"), w, theta, free, G, roots,
+        r2, sweeps2 = _refine(propagate(w, theta, free, G, root, sequence, "visited"), w, theta, free, G, roots,
                              max_sweeps, classes)
         e1, e2 = _objective(r, edges), _objective(r2, edges)
         better = e2 < e1
@@ -383,9 +407,3 @@ def consistent_rotation_vectors(R_or_logs: np.ndarray, faces: np.ndarray, root: 
         info["objective_refined"] = np.where(better, e2, e1)
         info["sweeps"] = max(sweeps, sweeps2)
     return (r, info) if return_info else r
-
-
-def _exp(x):
-    from ._acap_rotations import rotation_exp
-
-    return rotation_exp(x)

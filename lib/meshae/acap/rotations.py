@@ -1,6 +1,5 @@
 """Rotations for the ACAP feature: batched polar decomposition, log and exp maps.
 
-Private module; the public names are re-exported by :mod:`meshae.acap`.
 Everything is vectorised over arbitrary leading batch dimensions (frames, vertices).
 
 Taught in notebooks 01, 02 (``01_deformation_gradient.ipynb``, ``02_axis_angle_consistency.ipynb``).

@@ -1,6 +1,6 @@
 """Per-vertex deformation gradients T_i (Section 3 of the paper, first equation) and their inputs.
 
-Private module; the public names are re-exported by :mod:`meshae.acap`. Everything that depends only on
+Everything that depends only on
 the rest mesh (edge weights, the 3x3 normal matrices A_i and their inverses, the sparse operators that
 assemble B_i) is built once in :func:`rest_geometry` and shared by every frame.
 
@@ -15,8 +15,8 @@ import igl
 import numpy as np
 import scipy.sparse as sp
 
-from . import mesh as _mesh
-from .errors import MeshError
+from .. import mesh as _mesh
+from ..errors import MeshError
 
 #: The weight choices :func:`edge_weights` knows, and the default (chosen by measurement: see ``acap``).
 WEIGHT_CHOICES = ("intrinsic_delaunay_capped", "intrinsic_delaunay", "uniform", "cotan_clamped", "cotan_abs", "cotan")
