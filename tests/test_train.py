@@ -4,7 +4,6 @@ input, the two optimisers and two starts, and quality on held-out frames."""
 from __future__ import annotations
 
 import itertools
-import json
 import warnings
 
 import jax
