@@ -181,41 +181,28 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
     faces : (F, 3) triangles of the rest mesh (geodesic distances are computed on it).
     n_components : K, 1 <= K <= V (ValueError otherwise).
     d_min, d_max : support distances of the ramp phi (Eq. 5 of Tan et al.; Neumann's Sec. 3.3), on geodesic
-        distances of the rest mesh divided by the largest side of its bounding box (the reference normalises
-        the animation into a unit cube before it starts; we scale the distances instead, which is the same
-        for the ramp and leaves the data in its own units).
-    sparsity : lambda, the weight of the group-l1 penalty.
-    rho : ADMM penalty parameter.
+        distances divided by the largest side of the rest's bounding box (the reference scales the animation
+        into a unit cube instead: the same for the ramp).
+    sparsity, rho : lambda, the weight of the group-l1 penalty; the ADMM penalty parameter.
     n_iter, n_admm : outer iterations and ADMM iterations per outer iteration.
     nonnegative : weight constraint {W >= 0, max_m W_mk = 1} (the reference's) or {max_m |W_mk| = 1}.
-    recentre : how centres move between outer iterations (step 3b): ``"safeguarded"`` (default) moves a centre
-        to the argmax of ||C_k^i|| only where that does not raise the component's penalty; ``"reference"``
-        always moves it, as the reference code does (the objective can then rise at a move); ``"fixed"``
-        keeps the centres chosen at initialisation.
+    recentre : how centres move between outer iterations (:func:`move_centres`): ``"safeguarded"`` (default),
+        ``"reference"`` (always, as the reference code: the objective can then rise at a move) or ``"fixed"``.
     progress : print the objective after every outer iteration.
     mesh : (V, 3) positions on which geodesics are measured; default ``rest``. Needed when X is not
         positions (ACAP features: X (N, V, 9) and ``rest`` the identity feature).
 
-    Algorithm (and where it departs from the reference code)
-    ---------------------------------------------------------
-    1. Data: D = X - rest, scaled by s = 1 / std(D) (the standard deviation over all entries, numpy's
-       ``np.std``, as the reference). Everything below works on s D; components are returned unscaled.
-    2. Initialisation, greedy, K times (as the reference): the vertex with the largest residual norm summed
-       over frames; the rank-1 SVD of its (N, 3) trajectory gives w = sigma_1 u_1; w and -w are clipped at 0 and
-       divided by their maximum, and the one with the larger norm kept (signed weights: w divided by its entry
-       of largest magnitude); the component is the least-squares fit
-       w^T R / w^T w restricted by 1 - phi (the support map around the vertex, geodesics from
-       :func:`meshae.geodesic.source_distances`); the residual is updated.
-    3. Outer iterations, each (a) W step: one sweep of block coordinate descent, every column the exact
-       minimiser over the constraint set (:func:`update_weights`). Departure: the reference divides the
-       clipped optimum by its maximum, which is not a minimiser and can raise E; we use the exact projection
-       (:func:`project_weights`), so this step never raises E. (b) Support maps: each centre is moved to the
-       vertex where ||C_k^i|| is largest (the reference, and Tan et al.'s Eq. 6). Departure: a move is kept
-       only where it does not raise that component's penalty, so the tracked objective is one function of
-       (W, C, centres) that every step decreases. (c) C step: ``n_admm`` ADMM iterations
-       (:func:`update_components`), C = Z as in the reference. Safeguard (a departure): ADMM stopped after a
-       few iterations is not monotone, so where E(W, Z) > E(W, C) the previous C is kept (the dual U is kept
-       either way and the next ADMM run continues from it).
+    Algorithm, one function per step (departures from the reference code marked)
+    ------------------------------------------------------------------------------
+    1. :func:`_scaled_displacements`: D = (X - rest) / std(X - rest), as the reference; components come back
+       unscaled.
+    2. :func:`initialise`: the reference's greedy start, K rank-1 fits within support maps (:class:`SupportMaps`).
+    3. ``n_iter`` outer iterations: (a) :func:`update_weights`, one sweep of exact block coordinate descent
+       (departure: the reference divides the clipped optimum by its maximum, which is not a minimiser and can
+       raise E; :func:`project_weights` is the exact projection); (b) :func:`move_centres` (departure: by
+       default a move is kept only where it does not raise the component's penalty); (c)
+       :func:`safeguarded_components`, ``n_admm`` ADMM iterations (departure: a result that raises E is
+       refused). Every step then lowers one function of (W, C, centres), the tracked objective.
 
     Returns
     -------
@@ -224,12 +211,72 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
       ``rest`` (V, 3), ``scale`` (s, the factor the data were multiplied by), ``centres`` (K,) vertex ids,
       ``support`` (K, V) the penalty maps phi around the centres (Lambda = sparsity * support),
       ``objective`` (n_iter + 1,) E after initialisation and after every outer iteration (scaled units),
-      ``data_term`` and ``penalty_term`` (n_iter + 1,) its two parts, ``rejected`` (n_iter,) bools: the ADMM
-      result was rejected by the safeguard, ``centre_moves_rejected`` (n_iter,) counts, ``timings`` (dict of
-      seconds: geodesics, init, weights, admm, total) and ``params``.
+      ``data_term``, ``penalty_term`` its parts, ``rejected`` (n_iter,) ADMM results refused,
+      ``centre_moves_rejected`` (n_iter,) counts, ``timings`` (seconds by step, total) and ``params``.
     """
     t_start = time.perf_counter()
     X, rest, faces = _check_inputs(X, rest, faces, n_components)
+    _check_settings(d_min, d_max, recentre, sparsity, rho)
+    K = int(n_components)
+    D, scale = _scaled_displacements(X, rest)
+    timings = {"geodesics": 0.0, "init": 0.0, "weights": 0.0, "admm": 0.0}
+    support_maps = SupportMaps(_surface(rest, mesh), faces, d_min, d_max, timings)
+
+    t = time.perf_counter()
+    W, C, centres = initialise(D, K, support_maps, nonnegative)
+    timings["init"] = time.perf_counter() - t - timings["geodesics"]
+
+    support = support_maps(centres)
+    data, pen = objective(D, W, C, sparsity * support)
+    history = {"data_term": [data], "penalty_term": [pen], "rejected": [], "centre_moves_rejected": []}
+    U = np.zeros_like(C)
+    for it in range(n_iter):
+        W, C, U, centres, support = _outer_iteration(D, W, C, U, centres, support, support_maps, history, timings,
+                                                     sparsity=sparsity, rho=rho, n_admm=n_admm,
+                                                     nonnegative=nonnegative, recentre=recentre)
+        if progress:
+            data, pen = history["data_term"][-1], history["penalty_term"][-1]
+            print(f"splocs iteration {it + 1:3d}: E = {data + pen:.6f} (data {data:.6f}, penalty {pen:.6f})"
+                  + (" [ADMM step rejected]" if history["rejected"][-1] else ""))
+    timings["total"] = time.perf_counter() - t_start
+    data_hist, pen_hist = np.array(history["data_term"]), np.array(history["penalty_term"])
+    return {
+        "components": C / scale, "weights": W, "rest": rest.copy(), "scale": scale, "centres": centres,
+        "support": support, "objective": data_hist + pen_hist, "data_term": data_hist, "penalty_term": pen_hist,
+        "rejected": np.array(history["rejected"], bool),
+        "centre_moves_rejected": np.array(history["centre_moves_rejected"], np.int64), "timings": timings,
+        "params": {"n_components": K, "d_min": d_min, "d_max": d_max, "sparsity": sparsity, "rho": rho,
+                   "n_iter": n_iter, "n_admm": n_admm, "nonnegative": nonnegative, "recentre": recentre},
+    }
+
+
+def _outer_iteration(D, W, C, U, centres, support, support_maps, history: dict, timings: dict, *, sparsity, rho,
+                     n_admm, nonnegative, recentre):
+    """Step 3 once: weights, centres, components; appends each part of E and what was refused to ``history``
+    and the seconds to ``timings``. Returns (W, C, U, centres, support)."""
+    t = time.perf_counter()
+    W = update_weights(D, W, C, nonnegative)
+    timings["weights"] += time.perf_counter() - t
+    centres, support, n_refused = move_centres(C, centres, support, support_maps, recentre)
+    t = time.perf_counter()
+    C, U, (data, pen), refused = safeguarded_components(D, W, C, sparsity * support, U, rho, n_admm)
+    timings["admm"] += time.perf_counter() - t
+    for key, value in (("data_term", data), ("penalty_term", pen), ("rejected", refused),
+                       ("centre_moves_rejected", n_refused)):
+        history[key].append(value)
+    return W, C, U, centres, support
+
+
+def _surface(rest, mesh) -> np.ndarray:
+    """Where geodesics are measured: the rest positions, or ``mesh`` when X holds other per-vertex data (SPLOCS
+    on ACAP features, where "rest" is the identity feature)."""
+    surface = rest if mesh is None else np.asarray(mesh, np.float64)
+    if surface.shape != (len(rest), 3):
+        raise MeshError(f"splocs: the mesh for geodesics must be ({len(rest)}, 3), got shape {surface.shape}")
+    return surface
+
+
+def _check_settings(d_min, d_max, recentre, sparsity, rho) -> None:
     if not 0 <= d_min < d_max:
         raise ValueError(f"splocs: need 0 <= d_min < d_max, got {d_min}, {d_max}")
     if recentre not in RECENTRE:
@@ -237,37 +284,47 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
     for name, value in (("sparsity", sparsity), ("rho", rho)):
         if not value >= 0 or (name == "rho" and value == 0):
             raise ValueError(f"splocs: {name} must be {'positive' if name == 'rho' else '>= 0'}, got {value}")
-    K = int(n_components)
+
+
+def _scaled_displacements(X, rest) -> tuple[np.ndarray, float]:
+    """Step 1: D = (X - rest) s with s = 1 / std(X - rest); returns (D, s)."""
     D = X - rest[None]
     spread = float(np.std(D))
     if spread == 0:
         raise MeshError("splocs: every frame equals the rest shape; there is no deformation to decompose")
-    scale = 1.0 / spread
-    D = D * scale
-    timings = {"geodesics": 0.0, "init": 0.0, "weights": 0.0, "admm": 0.0}
-    # Geodesics live on a surface: the rest positions, or ``mesh`` when X holds other per-vertex data
-    # (SPLOCS on ACAP features, where "rest" is the identity feature).
-    surface = rest if mesh is None else np.asarray(mesh, np.float64)
-    if surface.shape != (X.shape[1], 3):
-        raise MeshError(f"splocs: the mesh for geodesics must be ({X.shape[1]}, 3), got shape {surface.shape}")
-    unit = _unit_cube_scale(surface)
-    cache: dict[int, np.ndarray] = {}
-    t = time.perf_counter()
-    distances_from = geodesic.source_distances(surface, faces)   # factor once; centres arrive one by one
-    timings["geodesics"] += time.perf_counter() - t
+    return D * (1.0 / spread), 1.0 / spread
 
-    def support_maps(centres) -> np.ndarray:
-        new = sorted({int(c) for c in centres} - cache.keys())
+
+class SupportMaps:
+    """``support_maps(centres) -> (len(centres), V)``: phi of the geodesic distances from each centre on
+    ``surface`` (divided by its bounding box's largest side), one heat-method factorisation, each centre's
+    distances computed once (centres arrive one by one: the greedy start, then the moves). Adds its seconds to
+    ``timings["geodesics"]``."""
+
+    def __init__(self, surface, faces, d_min: float, d_max: float, timings: dict):
+        self.unit, self.d_min, self.d_max = _unit_cube_scale(surface), d_min, d_max
+        self.timings, self.maps = timings, {}
+        t = time.perf_counter()
+        self.distances_from = geodesic.source_distances(surface, faces)
+        timings["geodesics"] += time.perf_counter() - t
+
+    def __call__(self, centres) -> np.ndarray:
+        new = sorted({int(c) for c in centres} - self.maps.keys())
         if new:
             t = time.perf_counter()
-            for c, d in zip(new, distances_from(new)):
-                cache[c] = support_penalty(d / unit, d_min, d_max)
-            timings["geodesics"] += time.perf_counter() - t
-        return np.stack([cache[int(c)] for c in centres])
+            for c, d in zip(new, self.distances_from(new)):
+                self.maps[c] = support_penalty(d / self.unit, self.d_min, self.d_max)
+            self.timings["geodesics"] += time.perf_counter() - t
+        return np.stack([self.maps[int(c)] for c in centres])
 
-    # 2. greedy initialisation
-    t = time.perf_counter()
-    N, V, _ = D.shape
+
+def initialise(D, K: int, support_maps, nonnegative: bool = True):
+    """Step 2, the greedy start (as the reference), K times: the vertex with the largest residual norm summed
+    over frames; the rank-1 SVD of its (N, 3) trajectory gives w = sigma_1 u_1, normalised as the reference
+    does (:func:`_reference_normalise` of w and -w, the larger kept; signed: w over its entry of largest |w|);
+    the component is the least-squares fit w^T R / w^T w within 1 - phi around the vertex; the residual R is
+    updated. Returns (W (N, K), C (K, V, c), centres (K,))."""
+    N = len(D)
     R = D.copy()
     W = np.zeros((N, K))
     C = np.zeros((K,) + D.shape[1:])
@@ -286,71 +343,39 @@ def splocs(X, rest, faces, n_components: int = 50, *, d_min: float = 0.1, d_max:
         c = np.tensordot(w, R, axes=(0, 0)) * inside[:, None] / ww if ww > 0 else np.zeros(D.shape[1:])
         W[:, k], C[k], centres[k] = w, c, idx
         R -= w[:, None, None] * c[None]
-    timings["init"] = time.perf_counter() - t - timings["geodesics"]
+    return W, C, centres
 
-    support = support_maps(centres)
-    lam = sparsity * support
-    data, pen = objective(D, W, C, lam)
-    data_hist, pen_hist = [data], [pen]
-    rejected, moves_rejected = [], []
-    U = np.zeros_like(C)
-    for it in range(n_iter):
-        t = time.perf_counter()
-        W = update_weights(D, W, C, nonnegative)
-        timings["weights"] += time.perf_counter() - t
 
-        # (b) move the centres to the argmax of ||C_k^i|| where that does not raise the penalty
-        norms = _group_norms(C)
-        candidates = np.argmax(norms, axis=1)
-        moved = (candidates != centres) & (norms.max(axis=1) > 0) & (recentre != "fixed")
-        n_refused = 0
-        if moved.any():
-            new_support = support_maps(candidates[moved])
-            old_pen = np.sum(support[moved] * norms[moved], axis=1)
-            new_pen = np.sum(new_support * norms[moved], axis=1)
-            keep = (new_pen <= old_pen) | (recentre == "reference")
-            rows = np.flatnonzero(moved)[keep]
-            centres[rows] = candidates[rows]
-            support[rows] = new_support[keep]
-            n_refused = int((~keep).sum())
-        moves_rejected.append(n_refused)
-        lam = sparsity * support
+def move_centres(C, centres, support, support_maps, recentre: str = "safeguarded"):
+    """Step 3b: each centre to the vertex where ||C_k^i|| is largest, kept (``"safeguarded"``) only where that
+    does not raise the component's penalty, always (``"reference"``) or never (``"fixed"``). Returns (centres,
+    support maps (K, V), the number of moves refused); the inputs are not modified."""
+    centres, support = centres.copy(), support.copy()
+    norms = _group_norms(C)
+    candidates = np.argmax(norms, axis=1)
+    moved = (candidates != centres) & (norms.max(axis=1) > 0) & (recentre != "fixed")
+    if not moved.any():
+        return centres, support, 0
+    new_support = support_maps(candidates[moved])
+    old_pen = np.sum(support[moved] * norms[moved], axis=1)
+    new_pen = np.sum(new_support * norms[moved], axis=1)
+    keep = (new_pen <= old_pen) | (recentre == "reference")
+    rows = np.flatnonzero(moved)[keep]
+    centres[rows] = candidates[rows]
+    support[rows] = new_support[keep]
+    return centres, support, int((~keep).sum())
 
-        t = time.perf_counter()
-        before = sum(objective(D, W, C, lam))
-        Z, U = update_components(D, W, C, lam, U, rho, n_admm)
-        data, pen = objective(D, W, Z, lam)
-        if data + pen <= before:
-            C = Z
-            rejected.append(False)
-        else:
-            data, pen = objective(D, W, C, lam)
-            rejected.append(True)
-        timings["admm"] += time.perf_counter() - t
-        data_hist.append(data)
-        pen_hist.append(pen)
-        if progress:
-            print(f"splocs iteration {it + 1:3d}: E = {data + pen:.6f} (data {data:.6f}, penalty {pen:.6f})"
-                  + (" [ADMM step rejected]" if rejected[-1] else ""))
-    timings["total"] = time.perf_counter() - t_start
-    data_hist, pen_hist = np.array(data_hist), np.array(pen_hist)
-    return {
-        "components": C / scale,
-        "weights": W,
-        "rest": rest.copy(),
-        "scale": scale,
-        "centres": centres,
-        "support": support,
-        "objective": data_hist + pen_hist,
-        "data_term": data_hist,
-        "penalty_term": pen_hist,
-        "rejected": np.array(rejected, bool),
-        "centre_moves_rejected": np.array(moves_rejected, np.int64),
-        "timings": timings,
-        "params": {"n_components": K, "d_min": d_min, "d_max": d_max, "sparsity": sparsity, "rho": rho,
-                   "n_iter": n_iter, "n_admm": n_admm, "nonnegative": nonnegative,
-                   "recentre": recentre},
-    }
+
+def safeguarded_components(D, W, C, lam, U, rho: float, n_admm: int):
+    """Step 3c: ``n_admm`` ADMM iterations (:func:`update_components`), their result kept only where it does not
+    raise E (ADMM stopped early is not monotone; the dual U is kept either way). Returns (C, U, (data, penalty)
+    of the C returned, whether the ADMM result was refused)."""
+    before = sum(objective(D, W, C, lam))
+    Z, U = update_components(D, W, C, lam, U, rho, n_admm)
+    terms = objective(D, W, Z, lam)
+    if sum(terms) <= before:
+        return Z, U, terms, False
+    return C, U, objective(D, W, C, lam), True
 
 
 def _check_frames(model: dict, X, where: str) -> np.ndarray:
