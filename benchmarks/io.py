@@ -14,9 +14,8 @@ measured in the same run:
   bit) and write the bytes, one file per frame (for PLY, the coordinates' bytes);
 * for comparison, ``trimesh.load(..., process=False)`` of every file, what a user would reach for otherwise.
 
-The loader parses each OBJ's text with regular expressions and numpy over the whole file (no Python loop per
-line) and reuses the first frame's faces when a later frame's face lines are the same text; the tests check
-the structure (no Python lines per vertex), this script the speed.
+The loader picks each OBJ's ``v`` and ``f`` lines in one pass, converts plain lines all at once, and reuses the
+first frame's faces when a later frame's face lines are the same text; this script measures the speed.
 """
 
 from __future__ import annotations

@@ -266,17 +266,22 @@ def test_a_nan_in_a_later_off_frame_is_named_by_its_file(tmp_path):
         mio.load_sequence(tmp_path)
 
 
-def test_off_frames_with_other_faces_or_an_unread_layout_go_through_trimesh(tmp_path, monkeypatch):
+def test_off_frames_with_other_faces_are_named(tmp_path):
     seq = _sequence(n_frames=2, parts=False)
     (tmp_path / "0.off").write_text(_off_text(seq.frames[0], seq.faces))
     (tmp_path / "1.off").write_text(_off_text(seq.frames[1], seq.faces[::-1]))
     with pytest.raises(MeshError, match=r"1\.off: triangle 0 is"):
         mio.load_sequence(tmp_path)
-    (tmp_path / "1.off").write_text(_off_text(seq.frames[1], seq.faces))
-    # where the whole-text parse of the first file differs from trimesh's, no later file is read by it either
-    real = mio._plain_off
-    monkeypatch.setattr(mio, "_plain_off", lambda data, n: (real(data, n)[0] + 1.0, real(data, n)[1]))
-    np.testing.assert_array_equal(mio.load_sequence(tmp_path).frames, seq.frames)
+
+
+@pytest.mark.parametrize("text, problem", [("OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n", "counts \\(4, 1\\) do not match"),
+                                           ("OFF\n3 1 0\n0 0 0\n1 0 0\n1 1 0\n2 0 1\n", "does not list 3"),
+                                           ("OFF\n3 1 0\n0 0 0\n1 0 0\n1 1 0\n3 0 1 x\n", "not an integer"),
+                                           ("NOFF\n3 1 0\n", "not an OFF file")])
+def test_bad_off_files_are_named_with_the_problem(tmp_path, text, problem):
+    (tmp_path / "a.off").write_text(text)
+    with pytest.raises(MeshError, match=r"a\.off: .*" + problem):
+        mio.load_sequence(tmp_path)
 
 
 def test_parts_masks_must_be_boolean(tmp_path):
@@ -287,18 +292,21 @@ def test_parts_masks_must_be_boolean(tmp_path):
         mio.load_sequence(tmp_path)
 
 
-def test_a_reader_that_drops_vertices_is_not_trusted(tmp_path, monkeypatch):
-    """If trimesh ever reads fewer vertices than the file declares, vertex i may not be the file's vertex i:
+def test_a_ply_reader_that_drops_vertices_is_not_trusted(tmp_path, monkeypatch):
+    """If trimesh ever reads fewer vertices than a PLY file declares, vertex i may not be the file's vertex i:
     refused, naming both counts (simulated: a reader that loses the last vertex)."""
-    (tmp_path / "quad.off").write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n")
-    real = mio._trimesh_load
+    verts = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    mio.save_mesh(tmp_path / "quad.ply", verts, np.array([[0, 1, 2], [0, 2, 3]]))
+    real = trimesh.load
 
-    def lossy(path, data, ext, **kw):
-        mesh = real(path, data, ext, **kw)
-        return trimesh.Trimesh(mesh.vertices[:-1], mesh.faces[:1], process=False)
+    def lossy(*args, **kw):
+        mesh = real(*args, **kw)
+        lost = trimesh.Trimesh(mesh.vertices[:-1], mesh.faces[:1], process=False)
+        lost.metadata.update(mesh.metadata)
+        return lost
 
-    monkeypatch.setattr(mio, "_trimesh_load", lossy)
-    with pytest.raises(MeshError, match=r"quad\.off: the file has 4 vertices but trimesh read 3"):
+    monkeypatch.setattr(mio.trimesh, "load", lossy)
+    with pytest.raises(MeshError, match=r"quad\.ply: the file has 4 vertices but trimesh read 3"):
         mio.load_sequence(tmp_path)
 
 

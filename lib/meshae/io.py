@@ -9,18 +9,15 @@ bit for bit.
 
 Correspondence is everything here (the features of Section 3 of the paper compare
 vertex ``i`` of frame ``m`` with vertex ``i`` of the rest shape), so nothing is
-merged, reordered or dropped: files are read with trimesh's ``process=False``,
-and what trimesh returns is checked against the file's own vertex and face counts.
-Where the two differ (trimesh drops vertices after the last referenced one in an
-OBJ with ``f v/vt`` faces, splits an OBJ with several materials into copies, drops
-two-vertex ``f`` lines) the file is either made plain first or a
-:class:`~meshae.MeshError` says what is wrong, never a silently wrong mesh.
+merged, reordered or dropped. OBJ and OFF files are read line by line here (a
+general reader would drop unreferenced vertices, or copy them per material), PLY by
+trimesh with ``process=False``, checked against the file's own counts. Anything
+that does not read as a mesh is a :class:`~meshae.MeshError` naming the file, the
+line and the problem, never a silently wrong mesh.
 
-Long sequences: the first file is read by trimesh and checked as above; a later OBJ
-or OFF file whose face lines are the same text as the first file's has the same
-faces, so only its vertex lines are parsed, over the whole text at once (regular
-expressions and numpy, no Python loop per line), and checked (``benchmarks/io.py``
-prints the time per vertex and frame).
+Long sequences: a later OBJ or OFF file whose face lines are the same text as the
+first file's has the same faces, so only its vertex lines are parsed
+(``benchmarks/io.py`` prints the time per vertex and frame).
 
 Folder convention (written by :func:`save_sequence`, read by :func:`load_sequence`)::
 
@@ -92,7 +89,7 @@ def load_sequence(path_or_paths, rest=None) -> MeshSequence:
     -------
     MeshSequence
         ``frames`` (N, V, 3) float64 in file order, ``rest`` (V, 3), ``faces`` (F, 3)
-        int64 exactly as in the files (polygons fan-triangulated by trimesh), and
+        int64 exactly as in the files (polygons fanned into triangles), and
         ``name``: the folder's name, else the files' common stem.
 
     Raises
@@ -235,13 +232,10 @@ def _check_same_connectivity(path, verts, faces, ref_path, ref_verts, ref_faces)
 def _read_mesh(path: Path, reference=None):
     """Read one file: ((V, 3) float64 vertices exactly as in the file and in its order, (F, 3) int64 triangles, key).
 
-    ``key`` is the text that fixes the faces: an OBJ's face lines, an OFF's header and
-    face lines (None for PLY, for an OBJ with relative indices, and for an OFF whose
-    vertices :func:`_plain_off` cannot read as trimesh does). When ``reference`` (an
-    earlier result) has the same key, the faces are those of the reference, because
-    the same text parses to the same faces: neither the indices nor trimesh run again,
-    which makes a long sequence of OBJ frames load twice as fast and of OFF frames
-    four times (``benchmarks/io.py``).
+    OBJ and OFF are read line by line here (:func:`_read_obj`, :func:`_read_off`), PLY by trimesh. ``key`` is
+    the text that fixes the faces (an OBJ's face lines, an OFF's header and face lines; None for PLY and for an
+    OBJ with relative indices): when ``reference`` (an earlier result) has the same key, its faces are reused,
+    because the same text gives the same faces.
     """
     ext = path.suffix.lower()
     if ext not in MESH_EXTENSIONS:
@@ -250,66 +244,165 @@ def _read_mesh(path: Path, reference=None):
         data = path.read_bytes()
     except OSError as err:
         raise MeshError(f"{path}: cannot read the file ({err.strerror or err})") from err
-    key = expected = None
-    if ext == ".obj":
-        known = None if reference is None else reference[2]
-        f_text, expected, obj_verts, key = _plain_obj(path, data, known)
-        if len(obj_verts) and not f_text:
-            raise MeshError(f"{path}: {len(obj_verts)} vertices but no faces (a point cloud, not a mesh)")
-        if known is not None and key == known:
-            if not len(obj_verts):
-                raise MeshError(f"{path}: no vertices (an empty file, or no OBJ mesh data)")
-            return _check_finite(path, obj_verts), reference[1], key
-        data = _coords_text("v ", obj_verts).encode() + f_text   # trimesh reads well-formed numbers, the same values
-    elif ext == ".off":
-        expected = _off_counts(path, data)
-        off_verts, key = _plain_off(data, expected[0])
-        if reference is not None and key is not None and key == reference[2]:
-            return _check_finite(path, off_verts), reference[1], key
-        if b"#" in data:   # trimesh's OFF reader would count the words of a comment as numbers
-            data = re.sub(rb"#[^\r\n]*", b"", data)
-    mesh = _trimesh_load(path, data, ext)
-    if isinstance(mesh, trimesh.Scene):   # not a file's usual content; force="mesh" would cost 1 ms on every file
-        mesh = mesh.to_mesh()
-    verts = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(mesh, "faces", np.empty((0, 3))), dtype=np.int64)
     if ext == ".ply":
-        expected = _ply_counts(mesh)
+        verts, faces, key = _read_ply(path, data)
+    else:
+        # utf-8-sig: editors on Windows start files with a byte-order mark, which would hide the first line;
+        # CR alone ends lines in files from classic Mac OS tools
+        text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
+        known = None if reference is None else reference[2]
+        verts, faces, key = (_read_obj if ext == ".obj" else _read_off)(path, text, known)
+        if faces is None:
+            faces = reference[1]
     if verts.shape[0] == 0:
         raise MeshError(f"{path}: no vertices (an empty file, or no {ext[1:].upper()} mesh data)")
-    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
-        raise MeshError(f"{path}: no triangles (a point cloud, or faces that cannot be triangulated)")
-    _check_counts(path, verts, faces, expected)
-    if ext == ".obj":   # the same parse as every later frame with these faces (the fast path above)
-        verts = obj_verts
-    if ext == ".off" and (off_verts is None or not np.array_equal(off_verts, verts, equal_nan=True)):
-        key = None      # later frames are read as trimesh reads them, not by a parse that differs from it here
+    if faces.shape[0] == 0:
+        raise MeshError(f"{path}: {len(verts)} vertices but no faces (a point cloud, not a mesh)")
     if faces.min() < 0 or faces.max() >= verts.shape[0]:
         raise MeshError(f"{path}: face indices must lie in [0, {verts.shape[0]}), got "
                         f"[{faces.min()}, {faces.max()}]")
     return _check_finite(path, verts), faces, key
 
 
-def _trimesh_load(path: Path, data: bytes, ext: str, **kwargs):
+def _read_obj(path: Path, text: str, known=None):
+    """(vertices, triangles, key) of an OBJ's text; triangles None when its face lines are ``known``'s text.
+
+    Only ``v`` and ``f`` lines count (``vt``, ``vn``, groups and materials are skipped, so no vertex is dropped or
+    copied); ``#`` starts a comment, a backslash at a line's end continues it, and only spaces and tabs separate
+    words. A ``v`` line's first three numbers are x y z; an ``f`` line's words start with 1-based vertex
+    indices (``i/t/n`` keeps i), negative ones counting back from the last ``v`` line before it, and polygons
+    are fanned into triangles.
+    """
+    text = text.replace("\\\n", "")
+    if "#" in text:
+        _refuse_windows_nonfinite(path, text)
+    v_lines, f_lines, v_before = [], [], []
+    for line in text.split("\n"):
+        head = line.lstrip(" \t")[:2]
+        if head in ("v ", "v\t"):
+            v_lines.append(line)
+        elif head in ("f ", "f\t"):
+            f_lines.append(line)
+            v_before.append(len(v_lines))
+    verts = _obj_vertices(path, v_lines, last_line=not f_lines)
+    key = "\n".join(f_lines)
+    if known is not None and key == known:
+        return verts, None, key
+    indices, sizes = _face_indices(path, f_lines)
+    relative = indices < 0
+    if relative.any():   # -1 is the last v line before the face: the same text means other faces elsewhere
+        indices[relative] += np.repeat(np.array(v_before, np.int64), sizes)[relative] + 1
+        key = None
+    bad = np.flatnonzero((indices < 1) | (indices > len(v_lines)))
+    if bad.size:
+        face = int(np.searchsorted(np.cumsum(sizes), bad[0], side="right"))
+        raise MeshError(f"{path}: face {face} refers to vertex {int(indices[bad[0]])}, but the file has "
+                        f"{len(v_lines)} vertices (OBJ indices run from 1)")
+    return verts, _fan(indices - 1, sizes), key
+
+
+def _words(lines) -> list:
+    """Each line's words after its first (the keyword): split at spaces and tabs only, comments removed."""
+    return [[w for w in line.split("#", 1)[0].replace("\t", " ").split(" ") if w][1:] for line in lines]
+
+
+def _plain_table(lines, keyword):
+    """(L, 3) object array of the words after ``keyword`` (None: an OFF line, no keyword) when every line is
+    exactly that and three words of plain ASCII (the common case, split at once); None otherwise."""
+    joined = "\n".join(lines)
+    if "#" in joined or "/" in joined or not joined.isascii() or any(c in joined for c in _OTHER_SPACE):
+        return None
+    width = 3 if keyword is None else 4
+    table = np.array(joined.split(), dtype=object)
+    if len(table) != width * len(lines):
+        return None
+    table = table.reshape(-1, width)
+    return table if keyword is None else table[:, 1:] if (table[:, 0] == keyword).all() else None
+
+
+_OTHER_SPACE = "\x0b\x0c\x1c\x1d\x1e\x1f"   # what str.split splits at in ASCII text besides " \t\n\r"
+
+
+def _face_indices(path: Path, f_lines):
+    """The flat vertex indices (as written) of an OBJ's faces and the number on each face."""
+    plain = _plain_table(f_lines, "f")
+    if plain is not None:
+        try:
+            return plain.astype(np.int64).ravel(), np.full(len(f_lines), 3, np.int64)
+        except (ValueError, OverflowError):
+            pass                                  # named below
+    rows = [[w.split("/", 1)[0] for w in words] for words in _words(f_lines)]
+    for k, row in enumerate(rows):
+        if len(row) < 3:
+            n = len(row)
+            raise MeshError(f"{path}: face {k} has {n} {'vertex' if n == 1 else 'vertices'}; a face needs at least 3"
+                            + (_CUT_SHORT if k == len(rows) - 1 else ""))
     try:
-        return trimesh.load(io.BytesIO(data), file_type=ext[1:], process=False, maintain_order=True, **kwargs)
+        indices = np.array([i for row in rows for i in row], dtype=object).astype(np.int64)
+    except ValueError as err:
+        raise MeshError(f"{path}: a face has a vertex index that is not an integer ({err})") from err
+    except OverflowError:
+        raise MeshError(f"{path}: a face has a vertex index too large to be one of the file's vertices") from None
+    return indices, np.array([len(row) for row in rows], np.int64)
+
+
+def _fan(indices: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Triangles (T, 3) of polygons given as flat vertex ``indices`` and the number of each: (0, k, k + 1)."""
+    if (sizes == 3).all():
+        return indices.reshape(-1, 3)
+    start = np.cumsum(sizes) - sizes
+    face = np.repeat(np.arange(len(sizes)), sizes - 2)
+    k = np.arange(len(face)) - np.repeat(np.cumsum(sizes - 2) - (sizes - 2), sizes - 2) + 1
+    return np.stack([indices[start[face]], indices[start[face] + k], indices[start[face] + k + 1]], axis=1)
+
+
+def _read_off(path: Path, text: str, known=None):
+    """(vertices, triangles, key) of an OFF or COFF file's text; triangles None when its header and face lines
+    are ``known``'s text. ``#`` starts a comment; the counts follow ``OFF`` on its line or the next; a vertex
+    line's first three numbers are x y z (colours may follow); a face line is n and n 0-based indices."""
+    lines = [ln.strip() for ln in (line.split("#", 1)[0] for line in text.split("\n")) if ln.strip()]
+    head = lines[0].split() if lines else []
+    start = 1 if len(head) > 1 else 2                # "OFF V F E" on one line, or "OFF" and then "V F E"
+    counts = (head[1:] if len(head) > 1 else lines[1].split() if len(lines) > 1 else [])[:2]
+    if not head or head[0] not in ("OFF", "COFF") or len(counts) < 2 or not all(c.isdigit() for c in counts):
+        raise MeshError(f"{path}: not an OFF file (no 'OFF' header with vertex and face counts)")
+    n_verts, n_faces = int(counts[0]), int(counts[1])
+    v_lines = lines[start:start + n_verts]
+    f_lines = lines[start + n_verts:start + n_verts + n_faces]
+    if len(v_lines) < n_verts or len(f_lines) < n_faces:
+        raise MeshError(f"{path}: the header's vertex and face counts ({n_verts}, {n_faces}) do not match the "
+                        "lines that follow them")
+    verts = _obj_vertices(path, v_lines, keyword=None)
+    key = "\n".join(lines[:start] + f_lines)
+    if known is not None and key == known:
+        return verts, None, key
+    try:
+        rows = [[int(w) for w in line.split()] for line in f_lines]
+    except ValueError as err:
+        raise MeshError(f"{path}: a face has a vertex index that is not an integer ({err})") from err
+    for k, row in enumerate(rows):
+        if row[0] < 3 or len(row) < row[0] + 1:
+            raise MeshError(f"{path}: face {k} ('{f_lines[k]}') does not list 3 or more vertices")
+    sizes = np.array([row[0] for row in rows], np.int64)
+    return verts, _fan(np.array([i for row in rows for i in row[1:row[0] + 1]], np.int64), sizes), key
+
+
+def _read_ply(path: Path, data: bytes):
+    """(vertices, triangles, None) of a PLY file by trimesh, checked against the file's own counts."""
+    try:
+        mesh = trimesh.load(io.BytesIO(data), file_type="ply", process=False, maintain_order=True)
     except Exception as err:  # trimesh raises anything from IndexError to struct.error on bad files
-        raise MeshError(f"{path}: cannot read as {ext[1:].upper()} ({type(err).__name__}: {err})") from err
-
-
-def _check_counts(path: Path, verts: np.ndarray, faces: np.ndarray, expected):
-    """Compare what trimesh read with the counts in the file: (n_verts, n_triangles, exact) or None."""
-    if expected is None:
-        return
-    n_verts, n_tris, exact = expected
-    if verts.shape[0] != n_verts:
-        raise MeshError(f"{path}: the file has {n_verts} vertices but trimesh read {verts.shape[0]}; "
-                        "refusing a mesh whose vertex order may not be the file's")
-    if (faces.shape[0] != n_tris) if exact else (faces.shape[0] < n_tris):
-        hint = ("; or the header's vertex and face counts do not match the lines that follow them"
-                if path.suffix.lower() in (".off", ".ply") else "")
-        raise MeshError(f"{path}: the file's faces make {n_tris} triangles but trimesh read {faces.shape[0]} "
-                        f"(a face with fewer than 3 vertices?{hint})")
+        raise MeshError(f"{path}: cannot read as PLY ({type(err).__name__}: {err})") from err
+    verts = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(mesh, "faces", np.empty((0, 3))), dtype=np.int64).reshape(-1, 3)
+    raw = mesh.metadata.get("_ply_raw", {}) if hasattr(mesh, "metadata") else {}
+    if "vertex" in raw and verts.shape[0] != int(raw["vertex"]["length"]):
+        raise MeshError(f"{path}: the file has {raw['vertex']['length']} vertices but trimesh read "
+                        f"{verts.shape[0]}; refusing a mesh whose vertex order may not be the file's")
+    if "face" in raw and faces.shape[0] < int(raw["face"]["length"]):
+        raise MeshError(f"{path}: the file's faces make {raw['face']['length']} triangles but trimesh read "
+                        f"{faces.shape[0]} (a face with fewer than 3 vertices?)")
+    return verts, faces, None
 
 
 def _check_finite(path: Path, verts: np.ndarray) -> np.ndarray:
@@ -321,85 +414,6 @@ def _check_finite(path: Path, verts: np.ndarray) -> np.ndarray:
         raise MeshError(f"{path}: every vertex is at the same point {verts[0].tolist()} (an exporter that wrote "
                         "an empty frame?); such a frame has no deformation gradient to analyse")
     return verts
-
-
-def _plain_obj(path: Path, data: bytes, known_faces=None):
-    """An OBJ's vertices, and its ``f`` lines reduced to vertex indices, for trimesh to triangulate.
-
-    trimesh's OBJ reader drops vertices after the last referenced one when faces
-    carry texture/normal indices (``f 1/1/1 ...``), and splits a file with several
-    materials or objects into copies of the vertices; given only ``v`` and plain ``f``
-    lines it keeps exactly the file's vertices in their order. Every step runs over the
-    whole text at once (regular expressions, str methods, numpy), never a Python loop per line.
-
-    Returns (f bytes, (n_verts, n_triangles, exact=True), the (V, 3) vertices of the ``v`` lines, key). The key
-    is the f bytes, for :func:`_read_mesh`'s fast path: when it equals ``known_faces`` (an earlier file's), the
-    indices are not parsed again and the counts are None. A file with relative indices has no key (None), since
-    the same text means other faces when the ``v`` lines fall elsewhere.
-    """
-    # utf-8-sig: editors on Windows start files with a byte-order mark, which would hide the first line
-    # and CR alone ends lines in files from classic Mac OS tools
-    text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n").replace("\\\n", "")
-    if "#" in text:   # a "# comment", whole-line or trailing, is not data
-        _refuse_windows_nonfinite(path, text)
-        text = _OBJ_COMMENT.sub("", text)
-    text = "\n" + text   # every line starts after a newline: a literal first character makes the search fast
-    v_rests = _OBJ_V.findall(text)
-    f_rests = _OBJ_F.findall(text)
-    verts = _obj_vertices(path, v_rests, last_line=not f_rests)
-    f_text = _OBJ_SLASHES.sub("", "\n".join(f_rests))
-    f_key = _face_lines(f_text)
-    if known_faces is not None and f_key == known_faces:
-        return f_key, None, verts, f_key
-    n_faces = f_text.count("\n") + 1 if f_text else 0
-    sizes = _tokens_per_line(f_text, n_faces)
-    short = np.flatnonzero(sizes < 3)
-    if short.size:
-        k, n = int(short[0]), int(sizes[short[0]])
-        raise MeshError(f"{path}: face {k} has {n} {'vertex' if n == 1 else 'vertices'}; a face needs at least 3"
-                        + (_CUT_SHORT if k == n_faces - 1 else ""))
-    try:
-        indices = _tokens(f_text).astype(np.int64)
-    except ValueError as err:
-        raise MeshError(f"{path}: a face has a vertex index that is not an integer ({err})") from err
-    except OverflowError:
-        raise MeshError(f"{path}: a face has a vertex index too large to be one of the file's "
-                        f"{len(v_rests)} vertices") from None
-    relative = indices < 0
-    if relative.any():   # OBJ's relative indices count back from the last v line before the face: -1 is that one
-        is_v = np.array(_OBJ_KIND.findall(text)) == "v"   # the v and f lines in file order
-        v_before = np.cumsum(is_v)[~is_v]
-        indices[relative] += np.repeat(v_before, sizes)[relative] + 1
-        f_key = None
-        f_text = _index_lines(indices, sizes)
-    bad = np.flatnonzero((indices < 1) | (indices > len(v_rests)))
-    if bad.size:
-        face = int(np.searchsorted(np.cumsum(sizes), bad[0], side="right"))
-        raise MeshError(f"{path}: face {face} refers to vertex {int(indices[bad[0]])}, but the file has "
-                        f"{len(v_rests)} vertices (OBJ indices run from 1)")
-    f_bytes = f_key if f_key is not None else _face_lines(f_text)
-    return f_bytes, (len(v_rests), int((sizes - 2).sum()), True), verts, f_key
-
-
-def _face_lines(f_text: str) -> bytes:
-    """``f`` lines again from the faces' index text (one face per line)."""
-    return ("f " + f_text.replace("\n", "\nf ") + "\n").encode() if f_text else b""
-
-
-_OBJ_COMMENT = re.compile(r"#[^\n]*")
-_OBJ_V = re.compile(r"\n[ \t]*v[ \t]+([^\n]*)")
-_OBJ_F = re.compile(r"\n[ \t]*f[ \t]+([^\n]*)")
-_OBJ_KIND = re.compile(r"\n[ \t]*([vf])[ \t]")                 # the lines that _OBJ_V and _OBJ_F find
-_OBJ_SLASHES = re.compile(r"/\S*")                          # f 1/2/3 and f 1//3: the vertex index is before "/"
-_OBJ_TOKEN = re.compile(r"[^ \t\n]+")                       # what _tokens_per_line counts as a token
-_OTHER_SPACE = "\x0b\x0c\x1c\x1d\x1e\x1f"                    # str.split's ASCII whitespace besides " \t\n\r"
-
-
-def _tokens(text: str) -> np.ndarray:
-    """The tokens that :func:`_tokens_per_line` counts, as an object array of str (str.split when it agrees)."""
-    if text.isascii() and not any(c in text for c in _OTHER_SPACE):
-        return np.array(text.split(), dtype=object)
-    return np.array(_OBJ_TOKEN.findall(text), dtype=object)
 
 
 def _refuse_windows_nonfinite(path: Path, text: str) -> None:
@@ -422,102 +436,36 @@ _WINDOWS_NONFINITE = re.compile(r"#(?:QNAN|SNAN|IND|INF)\w*", flags=re.IGNORECAS
 _CUT_SHORT = " (it is the file's last line: was the file cut short?)"
 
 
-def _obj_vertices(path: Path, v_rests, last_line: bool = False) -> np.ndarray:
-    """The (V, 3) float64 positions of an OBJ's ``v`` lines, each of which must start with three numbers (x y z;
-    an optional w or colour after them is ignored, as trimesh does); the error names the first bad line.
-    ``last_line``: the last ``v`` line ends the file's data (no face follows), so a short one was cut short."""
-    if not v_rests:
+def _obj_vertices(path: Path, lines, last_line: bool = False, keyword: str = "v") -> np.ndarray:
+    """(V, 3) float64: the first three words after ``keyword`` on each line (x y z; more, a weight or a colour,
+    are ignored), each by float() of its text, so every coordinate is the double nearest it; the error names the
+    first bad line. ``last_line``: the last line ends the file's data (no face follows), so a short one was cut
+    short."""
+    if not lines:
         return np.empty((0, 3))
-    joined = "\n".join(v_rests)
-    sizes = _tokens_per_line(joined, len(v_rests))
-    short = np.flatnonzero(sizes < 3)
-    if short.size:
-        i, n = int(short[0]), int(sizes[short[0]])
-        raise MeshError(f"{path}: vertex {i} ('v {v_rests[i].strip()}') has {n} coordinate{'' if n == 1 else 's'}; "
-                        "a vertex needs 3" + (_CUT_SHORT if last_line and i == len(v_rests) - 1 else ""))
+    plain = _plain_table(lines, keyword)
+    if plain is not None:
+        try:
+            return plain.astype(np.float64)
+        except ValueError:
+            pass                                  # named below
+    rows = _words(lines) if keyword else [line.split() for line in lines]
+    for i, row in enumerate(rows):
+        if len(row) < 3:
+            n = len(row)
+            raise MeshError(f"{path}: vertex {i} ('{lines[i].strip()}') has {n} coordinate{'' if n == 1 else 's'}; "
+                            "a vertex needs 3" + (_CUT_SHORT if last_line and i == len(rows) - 1 else ""))
     try:
-        return _leading_xyz(joined, sizes)
+        return np.array([row[:3] for row in rows], dtype=object).astype(np.float64)
     except ValueError:
-        for i, rest in enumerate(v_rests):   # only on the error path: find the first line that does not parse
+        for i, row in enumerate(rows):   # only on the error path: find the first line that does not parse
             try:
-                np.array(_OBJ_TOKEN.findall(rest)[:3], dtype=object).astype(np.float64)
+                np.array(row[:3], dtype=object).astype(np.float64)
             except ValueError:
                 hint = (" (a NaN or an infinity, as a C library printed it: the exporter wrote non-finite "
-                        "coordinates)" if re.search(r"nan|inf", rest, flags=re.IGNORECASE) else "")
-                raise MeshError(f"{path}: vertex {i} ('v {rest.strip()}') is not three numbers{hint}") from None
+                        "coordinates)" if re.search(r"nan|inf", " ".join(row), flags=re.IGNORECASE) else "")
+                raise MeshError(f"{path}: vertex {i} ('{lines[i].strip()}') is not three numbers{hint}") from None
         raise
-
-
-def _leading_xyz(joined: str, sizes: np.ndarray) -> np.ndarray:
-    """(L, 3) float64: the first three numbers of each line of ``joined`` (``sizes``: tokens per line, each >= 3),
-    by float() of each string, so every coordinate is the double nearest its text. ValueError if one is not a
-    number."""
-    tokens = _tokens(joined)
-    xyz = tokens.reshape(-1, 3) if len(tokens) == 3 * len(sizes) else \
-        tokens[(np.cumsum(sizes) - sizes)[:, None] + np.arange(3)]
-    return xyz.astype(np.float64)
-
-
-def _tokens_per_line(text: str, n_lines: int) -> np.ndarray:
-    """Number of whitespace-separated tokens on each line of ``text``, vectorised over its bytes."""
-    if not n_lines:
-        return np.zeros(0, dtype=np.int64)
-    chars = np.frombuffer(text.encode(), dtype=np.uint8)
-    in_token = (chars != ord(" ")) & (chars != ord("\t")) & (chars != ord("\n"))
-    starts = in_token & ~np.concatenate(([False], in_token[:-1]))
-    line = np.cumsum(chars == ord("\n"))
-    return np.bincount(line[starts], minlength=n_lines)
-
-
-def _index_lines(indices: np.ndarray, sizes: np.ndarray) -> str:
-    """The face lines' text again, from their vertex indices (flat) and the number on each line."""
-    ends = np.zeros(len(indices), dtype=bool)
-    ends[np.cumsum(sizes) - 1] = True
-    return "".join(np.char.add(indices.astype(str), np.where(ends, "\n", " ")).tolist())[:-1]
-
-
-def _plain_off(data: bytes, n_verts: int):
-    """(the (V, 3) vertices, the key) of an OFF or COFF file's text, parsed over the whole text at once, or
-    (None, None) where this parse does not apply (other OFF variants, a vertex line that is not numbers): then
-    trimesh reads the file. The key is every non-blank line but the vertex lines: header, counts and faces."""
-    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
-    if "#" in text:
-        text = _OBJ_COMMENT.sub("", text)
-    lines = _NONBLANK.findall("\n" + text)
-    head = lines[0].split() if lines else []
-    if not head or head[0] not in ("OFF", "COFF"):
-        return None, None
-    start = 1 if len(head) > 1 else 2                # "OFF V F E" on one line, or "OFF" and then "V F E"
-    v_rests = lines[start:start + n_verts]
-    joined = "\n".join(v_rests)
-    sizes = _tokens_per_line(joined, len(v_rests))
-    if len(v_rests) != n_verts or (sizes < 3).any():
-        return None, None
-    try:
-        verts = _leading_xyz(joined, sizes)
-    except ValueError:
-        return None, None
-    return verts, "\n".join(lines[:start] + lines[start + n_verts:])
-
-
-_NONBLANK = re.compile(r"\n[ \t]*([^ \t\n][^\n]*)")   # on "\n" + text: each line that is not blank, unindented
-
-
-def _off_counts(path: Path, data: bytes):
-    """(n_verts, n_faces, exact=False) from an OFF header: polygons give at least one triangle each."""
-    text = re.sub(r"#.*", "", data.decode("utf-8", errors="replace"))
-    match = re.match(r"\s*C?OFF\s+(\d+)\s+(\d+)", text)
-    if match is None:
-        raise MeshError(f"{path}: not an OFF file (no 'OFF' header with vertex and face counts)")
-    return int(match.group(1)), int(match.group(2)), False
-
-
-def _ply_counts(mesh):
-    raw = mesh.metadata.get("_ply_raw", {}) if hasattr(mesh, "metadata") else {}
-    if "vertex" not in raw:
-        return None
-    n_faces = raw["face"]["length"] if "face" in raw else 0
-    return int(raw["vertex"]["length"]), int(n_faces), False
 
 
 def _read_parts(path: Path, n_verts: int) -> dict:
