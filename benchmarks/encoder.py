@@ -5,10 +5,12 @@ Run: ``.venv/bin/python benchmarks/encoder.py [--verts 2000 --frames 71 --test 3
 Not a speed benchmark. ``data_gen.posed_body`` stands in for SCAPE: ``--frames`` independent poses, ``--test`` of
 them held out by ``meshae.split_random`` (seed 0, the reference in training), K = ``--components`` for the
 autoencoder and SPLOCS (PCA has at most N_train - 1 directions). Every autoencoder row is ``meshae.fit`` with the
-authors' settings except what the row names. Each unseen pose is reconstructed
+authors' settings except what the row names (``refine=k``: the model's own map is the encoder's code refined by k
+L-BFGS steps). Each unseen pose is reconstructed
 
 - *encoded*: by the method's own map (the autoencoder's encoder, a basis's projection);
-- *refined n*: by ``Model.fit_codes(start="encoder", steps=n)``: n L-BFGS steps on the code, from the encoder's;
+- *refined n*: by ``Model.fit_codes(start="encoder", steps=n)``: n L-BFGS steps on the code, from the encoder's
+  (the *encoded* column of a ``refine=n`` row);
 - *fitted*: by ``fit_codes`` with its default steps (for the linear methods their exact or ACAP fit).
 
 E_rms and STED as ``meshae.metrics.held_out`` measures them (STED of the unseen poses taken as one sequence).
@@ -31,6 +33,8 @@ REFINE_STEPS = (5, 20)
 VARIANTS = {                       # row label: meshae.fit options
     "autoencoder, the authors' settings": {},
     "autoencoder, init='pca'": {"init": "pca"},
+    "autoencoder, refine=5": {"refine": 5},
+    "autoencoder, init='pca', refine=5": {"init": "pca", "refine": 5},
 }
 
 

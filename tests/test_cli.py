@@ -369,6 +369,24 @@ def test_fit_options_reach_the_library_and_the_report(tmp_path, data_dir, option
     assert json.loads((out / "report.json").read_text())["settings"][option] == value
 
 
+def test_refine_reaches_the_model_and_reconstruct_can_override_it(tmp_path, data_dir):
+    out, again = tmp_path / "run", tmp_path / "again"
+    assert cli.main(["fit", str(data_dir), "-K", "2", "--out", str(out), "--steps", "3", "--quiet",
+                     "--no-baselines", "--refine", "2"]) == 0
+    model = Model.load(out / "model.npz")
+    assert model.settings["refine"] == 2
+    files = sorted(data_dir.glob("*.obj"))[:2]
+    for refine, folder in ((None, again), ("0", tmp_path / "plain")):
+        args = ["reconstruct", "--model", str(out / "model.npz"), *map(str, files), "--out", str(folder), "--quiet"]
+        assert cli.main(args + ([] if refine is None else ["--refine", refine])) == 0
+    frames = io.load_sequence(files).frames
+    for folder, refine in ((again, 2), (tmp_path / "plain", 0)):
+        expected = model.reconstruct(frames, refine=refine)
+        expected += (frames.mean(axis=1) - expected.mean(axis=1))[:, None]
+        got = io.load_sequence([folder / f.name for f in files]).frames
+        np.testing.assert_array_equal(got, expected)          # the same computation, written with 17 digits
+
+
 def test_fit_splocs_reports_the_papers_baselines(capsys, tmp_path, data_dir, bar):
     """--splocs: report.json gives SPLOCS on positions and on ACAP features at the model's K (here above the 8
     training shapes, where PCA stops at 8), the same numbers as meshae.baselines.SPLOCS fitted here, and the last

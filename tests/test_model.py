@@ -140,6 +140,23 @@ def test_fit_codes_starts_from_the_encoder_and_never_ends_farther(trained, bar):
     assert metrics.e_rms(unseen, trained.decode(fitted)) < metrics.e_rms(unseen, trained.decode(encoded))
 
 
+def test_refine_is_the_encoders_code_then_that_many_fit_steps(trained, bar):
+    """reconstruct(frames, refine=k) decodes fit_codes(frames, steps=k), which starts at the encoder's code;
+    refine=0 is the encoder alone; a model fitted with refine=k reconstructs so by default, and says so."""
+    frames = bar.frames[:3]
+    np.testing.assert_array_equal(trained.reconstruct(frames, refine=0), trained.decode(trained.encode(frames)))
+    np.testing.assert_array_equal(trained.reconstruct(frames, refine=2),
+                                  trained.decode(trained.fit_codes(frames, steps=2)))
+    refined = tr.fit(bar, n_components=4, steps=30, progress=False, refine=2)
+    assert refined.settings["refine"] == 2
+    np.testing.assert_array_equal(refined.params["C"], trained.params["C"])     # no trained number changes
+    np.testing.assert_array_equal(refined.reconstruct(frames), trained.reconstruct(frames, refine=2))
+    with pytest.raises(ValueError, match="refine"):
+        trained.reconstruct(frames, refine=-1)
+    with pytest.raises(ValueError, match="refine"):
+        tr.fit(bar, n_components=4, steps=1, progress=False, refine=1.5)
+
+
 def test_fit_codes_refuses_bad_input(trained):
     with pytest.raises(MeshError, match=f"fit_codes: frames must be \\(N, {trained.n_verts}, 3\\)"):
         trained.fit_codes(np.zeros((2, trained.n_verts + 1, 3)))

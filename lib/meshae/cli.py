@@ -207,6 +207,9 @@ def _add_training_options(p) -> None:
                    "--test-random's draw (default 0)")
     p.add_argument("--layers", type=_positive_int, default=1, help="convolution layers (default 1, the authors'; "
                    "more layers are harder to train and generalised worse on the course's meshes)")
+    p.add_argument("--refine", type=_count, default=0, metavar="K", help="the model's own map from a shape to its "
+                   "code: the encoder's code, then K L-BFGS steps towards the shape's positions (default 0, the "
+                   "authors': the encoder alone); changes no trained number, only reconstructions")
 
 
 def _add_split_options(p) -> None:
@@ -232,6 +235,8 @@ def _add_reconstruct(sub) -> None:
     p.add_argument("--align", action=argparse.BooleanOptionalAction, default=None, help="align each input "
                    "rigidly onto the model's reference before encoding, and move the output back (default: as "
                    "the model was fitted, with or without --align)")
+    p.add_argument("--refine", type=_count, metavar="K", help="refine the encoder's code by K L-BFGS steps towards "
+                   "each shape's positions (default: as the model was fitted, `meshae fit --refine`)")
     p.add_argument("--fit", action="store_true", help="instead of the encoder's code, fit each shape's code to its "
                    "vertex positions (L-BFGS through the decoder and the ACAP solve, meshae.Model.fit_codes): the "
                    "search starts from the encoder's code and keeps the closest shape it finds, at the cost of an "
@@ -467,7 +472,7 @@ def _train(args, seq, train, out: Path):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         model = training.fit(seq.subset(train), args.components, args.steps, seed=args.seed, layers=args.layers,
-                             optimizer=args.optimizer, init=args.init, progress=not args.quiet,
+                             optimizer=args.optimizer, init=args.init, refine=args.refine, progress=not args.quiet,
                              batch_size=args.batch_size,
                              **({"learning_rate": args.learning_rate} if args.learning_rate else {}),
                              checkpoint_dir=checkpoints, checkpoint_every=args.checkpoint_every or 1,
@@ -622,7 +627,8 @@ def cmd_reconstruct(args) -> None:
     from . import io, mesh
 
     model = _load_model(args.model)
-    if args.fit and getattr(model, "train_codes", None) is None:   # the fit's prior: from codes.npy, checked now
+    refine = model.settings.get("refine", 0) if args.refine is None else args.refine
+    if (args.fit or refine) and getattr(model, "train_codes", None) is None:   # the fit's prior: codes.npy
         model = dataclasses.replace(model, train_codes=_load_codes(model, args.model))
     paths = _input_files(args.data)
     names = [p.name for p in paths]
@@ -641,7 +647,8 @@ def cmd_reconstruct(args) -> None:
     if args.align:
         rotation, shift = mesh.rigid_transforms(frames, model.rest)
         frames = np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
-    recon = model.decode(_fitted_codes(model, args, frames) if args.fit else model.encode(frames))
+    recon = model.decode(_fitted_codes(model, args, frames) if args.fit else
+                         model.fit_codes(frames, steps=refine) if refine else model.encode(frames))
     recon += (frames.mean(axis=1) - recon.mean(axis=1))[:, None]   # the decode's free translation: the input's
     if args.align:   # back to where the inputs were
         recon = np.einsum("nji,nvj->nvi", rotation, recon - shift[:, None])

@@ -135,9 +135,13 @@ class Model:
         """Vertex positions (N, V, 3) of latent codes Z (N, K): decoder, inverse scaling, ACAP reconstruction."""
         return self.solver()(self.decode_features(Z))
 
-    def reconstruct(self, frames) -> np.ndarray:
-        """decode(encode(frames)): the autoencoder's reconstruction (N, V, 3) of shapes (N, V, 3)."""
-        return self.decode(self.encode(frames))
+    def reconstruct(self, frames, refine: int | None = None) -> np.ndarray:
+        """The autoencoder's reconstruction (N, V, 3) of shapes (N, V, 3) by its own map: decode(encode(frames)),
+        or with ``refine`` > 0 (default: the model's ``settings["refine"]``, 0 unless :func:`meshae.fit` was
+        given one) the encoder's codes improved by that many L-BFGS steps of :meth:`fit_codes`."""
+        refine = check_int(self.settings.get("refine", 0) if refine is None else refine, "refine", minimum=0)
+        codes = self.fit_codes(frames, steps=refine) if refine else self.encode(frames)
+        return self.decode(codes)
 
     def fit_codes(self, frames, *, steps: int = FIT_STEPS, prior: float = FIT_PRIOR, start: str = "encoder"
                   ) -> np.ndarray:

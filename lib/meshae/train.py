@@ -220,10 +220,12 @@ class TrainSettings:
     init: str
     optimizer: str
     steps: int
+    refine: int = 0
 
     def __post_init__(self):
         self.n_components, self.layers = check_int(self.n_components, "n_components"), check_int(self.layers, "layers")
         self.steps = check_int(self.steps, "steps", minimum=0)
+        self.refine = check_int(self.refine, "refine", minimum=0)
         if self.batch_size is not None:
             self.batch_size = check_int(self.batch_size, "batch_size")
         self.learning_rate = check_positive(self.learning_rate, "learning_rate")
@@ -324,9 +326,9 @@ class Checkpoints:
 def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layers: int = 1,
         learning_rate: float = 1e-3, batch_size: int | None = None, lambda1: float = 0.5, lambda2: float = 0.5,
         theta: float = 5.0, d_min: float = 0.2, d_max: float = 0.4, weights: str = acap.DEFAULT_WEIGHTS,
-        init_std: float = 0.02, init: str = "normal", optimizer: str = "adam", features=None, distances=None,
-        checkpoint_every: int = 200, checkpoint_dir=None, keep_checkpoints: int | None = None, resume=None,
-        progress: bool = True) -> Model:
+        init_std: float = 0.02, init: str = "normal", optimizer: str = "adam", refine: int = 0, features=None,
+        distances=None, checkpoint_every: int = 200, checkpoint_dir=None, keep_checkpoints: int | None = None,
+        resume=None, progress: bool = True) -> Model:
     """Train the autoencoder of Sec. 4 on a set of shapes and return the :class:`meshae.Model`.
 
     Parameters
@@ -346,6 +348,9 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
         network's linear part reconstructs the training features as their K leading principal directions do, see
         :func:`meshae.network.init_params_pca`; the rows of C beyond N_train, if any, are drawn with
         ``init_std``). It helps Adam; L-BFGS from it tends to stall with the regularisers on (docs/findings.md).
+    refine : the model's map from a shape to its code (a departure, opt-in; 0, the authors', is the encoder
+        alone): the encoder's code, then ``refine`` L-BFGS steps of :meth:`meshae.Model.fit_codes` towards the
+        shape's positions. It changes no trained number, only what :meth:`meshae.Model.reconstruct` returns.
     features : precomputed unscaled ACAP features (N, V, 9) of ``data``'s frames (else computed here).
     distances : precomputed normalised geodesic distances (V, V) (else :func:`meshae.geodesic.distances`).
     checkpoint_every, checkpoint_dir : write ``checkpoint_dir/step_NNNNNN.npz`` every that many steps and at
@@ -370,7 +375,7 @@ def fit(data, n_components: int = 50, steps: int = 2000, *, seed: int = 0, layer
     started = time.perf_counter()
     seq = as_sequence(data)
     settings = TrainSettings(n_components, layers, weights, lambda1, lambda2, theta, d_min, d_max, learning_rate,
-                             batch_size, seed, init_std, init, optimizer, steps)
+                             batch_size, seed, init_std, init, optimizer, steps, refine)
     settings.check_shapes(seq.n_frames)
     saving = Checkpoints(checkpoint_dir, checkpoint_every, keep_checkpoints)
     timings = {}
@@ -592,7 +597,7 @@ def _resume(resume, problem: TrainingData, settings: TrainSettings, opt, params,
                         "or other feature settings); it cannot resume this run")
     saved = json.loads(str(arrays["settings"]))
     now = settings.as_dict()
-    differ = [k for k in now if k != "steps" and saved.get(k) != now[k]]
+    differ = [k for k in now if k not in ("steps", "refine") and saved.get(k) != now[k]]
     if differ:
         raise ValueError(f"{path}: the checkpoint was trained with other settings: "
                          + ", ".join(f"{k}={saved.get(k)!r} (now {now[k]!r})" for k in differ))
