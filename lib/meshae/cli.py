@@ -647,8 +647,7 @@ def cmd_reconstruct(args) -> None:
     if args.align:
         rotation, shift = mesh.rigid_transforms(frames, model.rest)
         frames = np.einsum("nij,nvj->nvi", rotation, frames) + shift[:, None]
-    recon = model.decode(_fitted_codes(model, args, frames) if args.fit else
-                         model.fit_codes(frames, steps=refine) if refine else model.encode(frames))
+    recon = model.decode(_fitted_codes(model, args, frames)) if args.fit else model.reconstruct(frames, refine)
     recon += (frames.mean(axis=1) - recon.mean(axis=1))[:, None]   # the decode's free translation: the input's
     if args.align:   # back to where the inputs were
         recon = np.einsum("nji,nvj->nvi", rotation, recon - shift[:, None])

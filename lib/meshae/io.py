@@ -284,7 +284,7 @@ def _read_obj(path: Path, text: str, known=None):
         elif head in ("f ", "f\t"):
             f_lines.append(line)
             v_before.append(len(v_lines))
-    verts = _obj_vertices(path, v_lines, last_line=not f_lines)
+    verts = _vertex_lines(path, v_lines, last_line=not f_lines)
     key = "\n".join(f_lines)
     if known is not None and key == known:
         return verts, None, key
@@ -372,7 +372,7 @@ def _read_off(path: Path, text: str, known=None):
     if len(v_lines) < n_verts or len(f_lines) < n_faces:
         raise MeshError(f"{path}: the header's vertex and face counts ({n_verts}, {n_faces}) do not match the "
                         "lines that follow them")
-    verts = _obj_vertices(path, v_lines, keyword=None)
+    verts = _vertex_lines(path, v_lines, keyword=None)
     key = "\n".join(lines[:start] + f_lines)
     if known is not None and key == known:
         return verts, None, key
@@ -436,7 +436,7 @@ _WINDOWS_NONFINITE = re.compile(r"#(?:QNAN|SNAN|IND|INF)\w*", flags=re.IGNORECAS
 _CUT_SHORT = " (it is the file's last line: was the file cut short?)"
 
 
-def _obj_vertices(path: Path, lines, last_line: bool = False, keyword: str = "v") -> np.ndarray:
+def _vertex_lines(path: Path, lines, last_line: bool = False, keyword: str = "v") -> np.ndarray:
     """(V, 3) float64: the first three words after ``keyword`` on each line (x y z; more, a weight or a colour,
     are ignored), each by float() of its text, so every coordinate is the double nearest it; the error names the
     first bad line. ``last_line``: the last line ends the file's data (no face follows), so a short one was cut
